@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Run the test suite from a fresh clone: sets itself up first (see scripts/setup.sh).
+# Extra arguments go to pytest, e.g. `bash scripts/test.sh -k sensor`.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/setup.sh
+exec .venv/bin/python -m pytest -q "$@"

@@ -1,0 +1,31 @@
+"""Shared command-line plumbing: one line and exit code 2 for bad input, never a traceback."""
+from __future__ import annotations
+
+import sys
+
+
+class UsageError(ValueError):
+    """Bad command-line input (exit code 2)."""
+
+
+def run(main, argv=None) -> int:
+    """Run ``main(argv)``; bad input of any kind becomes ``error: ...`` on stderr and exit code 2."""
+    from .backend import BackendError
+    try:
+        return int(main(argv) or 0)
+    except (ValueError, BackendError, OSError, FloatingPointError) as e:
+        msg = str(e).strip().splitlines()
+        print(f"error: {msg[0] if msg else type(e).__name__}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def parse_pair(text: str, name: str) -> tuple[float, float]:
+    """``"F,A"`` -> (F, A), or UsageError naming ``name``."""
+    try:
+        a, b = (float(x) for x in text.split(","))
+    except ValueError:
+        raise UsageError(f"{name}: expected two numbers 'F,A', got {text!r}") from None
+    return a, b

@@ -1,0 +1,281 @@
+"""Rendering: scenes with a ``dr_thinlens`` camera, images and their lens Jacobian.
+
+The data's way: :func:`load_scene` turns a Mitsuba scene (XML file or dict)
+into one whose first sensor is ``dr_thinlens``; :func:`render` gives an image
+for given lens parameters; :func:`jacobian` gives the image and its
+derivatives with respect to ``focus_dist`` (per world unit) and
+``defocus_angle`` (per degree), by Dr.Jit's forward-mode AD.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import backend
+from . import sensor as _sensor
+from .sensor import DEFAULTS, _matrix, check_defocus_angle, check_focus_dist, defocus_radius
+
+
+def is_dr_thinlens(s) -> bool:
+    return isinstance(s, _sensor.DrThinLensSensor)
+
+PARAMS = ("focus_dist", "defocus_angle")
+
+
+def builtin_thinlens_params(focus_dist: float, defocus_angle: float) -> dict:
+    """Mitsuba ``thinlens`` parameters giving the same camera as dr_thinlens(focus_dist, defocus_angle)."""
+    return dict(focus_distance=check_focus_dist(focus_dist),
+                aperture_radius=defocus_radius(focus_dist, defocus_angle))
+
+
+def lens_from_builtin(focus_distance: float, aperture_radius: float) -> dict:
+    """Inverse of :func:`builtin_thinlens_params`."""
+    f = check_focus_dist(focus_distance)
+    r = float(aperture_radius)
+    if not (math.isfinite(r) and r >= 0):
+        raise ValueError(f"aperture_radius must be finite and >= 0, got {aperture_radius!r}")
+    return dict(focus_dist=f, defocus_angle=math.degrees(2.0 * math.atan(r / f)))
+
+
+# --------------------------------------------------------------------------
+# Scenes
+# --------------------------------------------------------------------------
+
+def _load_any(path_or_dict, xml_params: dict) -> mi.Scene:
+    if isinstance(path_or_dict, mi.Scene):
+        return path_or_dict
+    if isinstance(path_or_dict, dict):
+        try:
+            return mi.load_dict(path_or_dict)
+        except Exception as e:
+            raise ValueError(f"scene dict cannot be loaded: {_first_line(e)}") from None
+    path = Path(path_or_dict)
+    if not path.is_file():
+        raise ValueError(f"scene {str(path)!r}: no such file")
+    try:
+        return mi.load_file(str(path), **{k: str(v) for k, v in xml_params.items()})
+    except Exception as e:
+        raise ValueError(f"scene {str(path)!r} cannot be loaded: {_first_line(e)}") from None
+
+
+def _first_line(e: Exception) -> str:
+    s = str(e).strip().splitlines()
+    return s[-1] if s else type(e).__name__
+
+
+def _lens_of(sensor) -> dict:
+    """focus_dist/defocus_angle and the projective settings of a perspective/thinlens/dr_thinlens sensor."""
+    p = mi.traverse(sensor)
+    if is_dr_thinlens(sensor):
+        return dict(focus_dist=float(p["focus_dist"][0]), defocus_angle=float(p["defocus_angle"][0]),
+                    aperture=sensor.aperture, x_fov=float(p["x_fov"][0]),
+                    near_clip=sensor.near_clip, far_clip=sensor.far_clip)
+    name = sensor.class_name()
+    out = dict(x_fov=float(p["x_fov"][0]), near_clip=float(p["near_clip"]), far_clip=float(p["far_clip"]))
+    if name == "PerspectiveCamera":
+        for k in ("principal_point_offset_x", "principal_point_offset_y"):
+            if k in p and abs(float(p[k][0])) > 0:
+                raise ValueError(f"sensor: perspective {k} = {float(p[k][0])} is not supported by dr_thinlens")
+        out.update(focus_dist=None, defocus_angle=0.0)
+    elif name == "ThinLensCamera":
+        out.update(lens_from_builtin(float(p["focus_distance"][0]), float(p["aperture_radius"][0])))
+        # the built-in replaces a zero aperture by machine epsilon: that is a pinhole
+        if float(p["aperture_radius"][0]) <= 1e-6 * out["focus_dist"]:
+            out["defocus_angle"] = 0.0
+    else:
+        raise ValueError(f"sensor: type {name!r} cannot become dr_thinlens "
+                         "(expected perspective, thinlens or dr_thinlens)")
+    return out
+
+
+def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=None, **xml_params) -> mi.Scene:
+    """Load a scene whose first sensor becomes ``dr_thinlens``.
+
+    ``path_or_dict``: a Mitsuba XML file (``xml_params`` fill its ``$name``
+    defaults, e.g. ``width=64, spp=16``), a scene dict, or a loaded scene.
+    The first sensor may be ``perspective``, ``thinlens`` (its
+    focus_distance/aperture_radius are converted) or ``dr_thinlens``; pose, fov,
+    clip planes, film and sampler are kept. ``focus_dist``/``defocus_angle``/
+    ``aperture`` override the sensor's values. Raises ValueError on bad input.
+    """
+    if focus_dist is not None:
+        check_focus_dist(focus_dist)
+    if defocus_angle is not None:
+        check_defocus_angle(defocus_angle)
+    scene = _load_any(path_or_dict, xml_params)
+    sensors = scene.sensors()
+    if not sensors:
+        raise ValueError("scene has no sensor")
+    first = sensors[0]
+    lens = _lens_of(first)
+    if is_dr_thinlens(first) and aperture in (None, first.aperture):
+        if focus_dist is not None or defocus_angle is not None:
+            set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
+        return scene
+
+    if focus_dist is None:
+        focus_dist = lens["focus_dist"] if lens["focus_dist"] is not None else DEFAULTS["focus_dist"]
+    if defocus_angle is None:
+        defocus_angle = lens["defocus_angle"]
+    p = mi.traverse(first)
+    shutter_open = float(p["shutter_open"])
+    sensor_dict = {
+        "type": "dr_thinlens",
+        "focus_dist": float(focus_dist), "defocus_angle": float(defocus_angle),
+        "aperture": aperture or lens.get("aperture") or DEFAULTS["aperture"],
+        "fov": lens["x_fov"], "fov_axis": "x",
+        "near_clip": lens["near_clip"], "far_clip": lens["far_clip"],
+        "to_world": mi.ScalarTransform4f(_matrix(p["to_world"]).astype(np.float32)),
+        "shutter_open": shutter_open, "shutter_close": shutter_open + float(p["shutter_open_time"]),
+        "film": first.film(), "sampler": first.sampler(),
+    }
+    if first.id():
+        sensor_dict["id"] = first.id()
+    if first.get_medium() is not None:
+        sensor_dict["medium"] = first.get_medium()
+
+    d = {"type": "scene", "integrator": scene.integrator(), "sensor_0": sensor_dict}
+    for i, s in enumerate(sensors[1:], 1):
+        d[f"sensor_{i}"] = s
+    for i, sh in enumerate(scene.shapes()):
+        d[f"shape_{i}"] = sh
+    for i, e in enumerate(scene.emitters()):
+        if e.get_shape() is None:  # area emitters come with their shape
+            d[f"emitter_{i}"] = e
+    try:
+        return mi.load_dict(d)
+    except Exception as e:
+        raise ValueError(f"scene cannot take the dr_thinlens sensor: {_first_line(e)}") from None
+
+
+def sensor_of(scene: mi.Scene) -> "_sensor.DrThinLensSensor":
+    """The scene's first sensor, which must be ``dr_thinlens`` (see :func:`load_scene`)."""
+    s = scene.sensors()[0] if scene.sensors() else None
+    if not is_dr_thinlens(s):
+        raise ValueError(f"scene's first sensor is {type(s).__name__ if s else 'missing'}, not dr_thinlens; "
+                         "load it with thinlens.load_scene()")
+    return s
+
+
+def film_size(scene) -> tuple[int, int]:
+    """(H, W) of the images :func:`render` returns for this scene (the film's crop)."""
+    w, h = sensor_of(scene).film().crop_size()
+    return int(h), int(w)
+
+
+def get_lens(scene) -> tuple[float, float]:
+    s = sensor_of(scene)
+    return float(s.focus_dist[0]), float(s.defocus_angle[0])
+
+
+def set_lens(scene, *, focus_dist=None, defocus_angle=None) -> "_sensor.DrThinLensSensor":
+    """Set the lens parameters of the scene's dr_thinlens sensor (validated)."""
+    s = sensor_of(scene)
+    p = mi.traverse(s)
+    if focus_dist is not None:
+        p["focus_dist"] = mi.Float(check_focus_dist(focus_dist))
+    if defocus_angle is not None:
+        p["defocus_angle"] = mi.Float(check_defocus_angle(defocus_angle))
+    p.update()
+    return s
+
+
+def _check_spp(spp):
+    if spp is None:
+        return None
+    if int(spp) != spp or int(spp) < 1:
+        raise ValueError(f"spp must be a positive integer, got {spp!r}")
+    return int(spp)
+
+
+# --------------------------------------------------------------------------
+# Images
+# --------------------------------------------------------------------------
+
+def _to_numpy(img) -> np.ndarray:
+    return np.array(img, dtype=np.float32, copy=True)
+
+
+def render(scene, *, focus_dist=None, defocus_angle=None, spp=None, seed=0, integrator=None) -> np.ndarray:
+    """Render with the scene's integrator (or ``integrator``): numpy (H, W, C) float32."""
+    set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
+    s = sensor_of(scene)
+    integ = integrator or scene.integrator()
+    with dr.suspend_grad():
+        img = integ.render(scene, s, seed=int(seed), spp=_check_spp(spp) or 0, develop=True, evaluate=True)
+    out = _to_numpy(img)
+    if not np.all(np.isfinite(out)):
+        raise FloatingPointError(f"render produced {np.count_nonzero(~np.isfinite(out))} non-finite pixels")
+    return out
+
+
+def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None):
+    """Image and its lens Jacobian by Dr.Jit forward-mode AD.
+
+    Returns ``(image, jac)``: image (H, W, C) float32, jac (H, W, C, 2) with
+    ∂image/∂focus_dist (per world unit) and ∂image/∂defocus_angle (per degree).
+    This is the interior term (how each ray's hit point moves); it needs an AD
+    variant and an integrator that carries camera derivatives (``direct``,
+    ``path``: Mitsuba's PRB integrators detach the primary ray).
+    """
+    if not backend.is_ad_variant():
+        raise ValueError(f"jacobian needs an AD variant (llvm_ad_rgb, cuda_ad_rgb), not {mi.variant()!r}")
+    s = set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
+    integ = integrator or scene.integrator()
+    if isinstance(integ, mi.ad.integrators.common.ADIntegrator):
+        raise ValueError(f"integrator {integ.class_name()}: Mitsuba's PRB-family integrators detach the "
+                         "primary ray, so they carry no camera derivatives; use 'direct' or 'path'")
+    p = mi.traverse(s)
+    f, a = p["focus_dist"], p["defocus_angle"]
+    dr.enable_grad(f, a)
+    p.update()
+    try:
+        # The integrator itself, not mi.render: mi.render wraps it in a custom op that
+        # only differentiates SceneParameters passed to it; here the sensor's own
+        # attached parameters must stay on the AD graph.
+        img = integ.render(scene, s, seed=int(seed), spp=_check_spp(spp) or 0, develop=True, evaluate=False)
+        grads = []
+        for v in (f, a):
+            dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
+            grads.append(dr.grad(img))
+            dr.clear_grad(img)
+        dr.eval(img, grads)
+        out = _to_numpy(dr.detach(img))
+        jac = np.stack([_to_numpy(g) for g in grads], axis=-1)
+    finally:
+        dr.disable_grad(f, a)
+        p.update()
+    if not (np.all(np.isfinite(out)) and np.all(np.isfinite(jac))):
+        raise FloatingPointError("jacobian produced non-finite values")
+    return out, jac
+
+
+def render_progressive(scene, *, focus_dist=None, defocus_angle=None, spp=None, seed=0, chunk=64,
+                       progress=True, integrator=None) -> np.ndarray:
+    """:func:`render` in passes of at most ``chunk`` spp, averaged, with a progress bar.
+
+    Pass k uses the seed ``sample_tea_32(seed, k)``, so passes are independent
+    and the average is an estimator of the same image. The bar shows only
+    when a render takes more than a couple of seconds.
+    """
+    s = sensor_of(scene)
+    total = _check_spp(spp) or s.sampler().sample_count()
+    chunk = max(1, int(chunk))
+    passes = [chunk] * (total // chunk) + ([total % chunk] if total % chunk else [])
+    if len(passes) == 1:
+        return render(scene, focus_dist=focus_dist, defocus_angle=defocus_angle, spp=total, seed=seed,
+                      integrator=integrator)
+    from tqdm import tqdm
+    acc = None
+    with tqdm(total=total, unit="spp", desc="render", delay=2.0, disable=not progress, leave=False) as bar:
+        for k, n in enumerate(passes):
+            pass_seed = int(mi.sample_tea_32(int(seed), k)[0])
+            img = render(scene, focus_dist=focus_dist, defocus_angle=defocus_angle, spp=n, seed=pass_seed,
+                         integrator=integrator).astype(np.float64) * n
+            acc = img if acc is None else acc + img
+            bar.update(n)
+    return (acc / total).astype(np.float32)
