@@ -75,9 +75,8 @@ def _read_exr(path: Path) -> np.ndarray:
 def read_metadata(path) -> dict:
     """The ``thinlens_*`` header attributes of an EXR file, without the prefix."""
     import OpenEXR
-    with OpenEXR.File(str(path), header_only=True) as f:
-        h = f.header()
-    return {k[len(META_PREFIX):]: v for k, v in h.items() if k.startswith(META_PREFIX)}
+    with OpenEXR.File(str(path), header_only=True) as f:  # the header lives as long as the file
+        return {k[len(META_PREFIX):]: v for k, v in f.header().items() if k.startswith(META_PREFIX)}
 
 
 def write_exr(path, image: np.ndarray, metadata: dict | None = None) -> Path:

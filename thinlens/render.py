@@ -15,9 +15,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import backend
+from . import backend, scenes
 from . import sensor as _sensor
-from .sensor import DEFAULTS, _matrix, check_defocus_angle, check_focus_dist, defocus_radius
+from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist, defocus_radius
 
 
 def is_dr_thinlens(s) -> bool:
@@ -71,24 +71,24 @@ def _lens_of(sensor) -> dict:
     """focus_dist/defocus_angle and the projective settings of a perspective/thinlens/dr_thinlens sensor."""
     p = mi.traverse(sensor)
     if is_dr_thinlens(sensor):
-        return dict(focus_dist=float(p["focus_dist"][0]), defocus_angle=float(p["defocus_angle"][0]),
-                    aperture=sensor.aperture, x_fov=float(p["x_fov"][0]),
+        return dict(focus_dist=_scalar(p["focus_dist"]), defocus_angle=_scalar(p["defocus_angle"]),
+                    aperture=sensor.aperture, x_fov=_scalar(p["x_fov"]),
                     near_clip=sensor.near_clip, far_clip=sensor.far_clip)
     name = sensor.class_name()
-    out = dict(x_fov=float(p["x_fov"][0]), near_clip=float(p["near_clip"]), far_clip=float(p["far_clip"]))
-    if name == "PerspectiveCamera":
-        for k in ("principal_point_offset_x", "principal_point_offset_y"):
-            if k in p and abs(float(p[k][0])) > 0:
-                raise ValueError(f"sensor: perspective {k} = {float(p[k][0])} is not supported by dr_thinlens")
-        out.update(focus_dist=None, defocus_angle=0.0)
-    elif name == "ThinLensCamera":
-        out.update(lens_from_builtin(float(p["focus_distance"][0]), float(p["aperture_radius"][0])))
-        # the built-in replaces a zero aperture by machine epsilon: that is a pinhole
-        if float(p["aperture_radius"][0]) <= 1e-6 * out["focus_dist"]:
-            out["defocus_angle"] = 0.0
-    else:
+    if name not in ("PerspectiveCamera", "ThinLensCamera"):
         raise ValueError(f"sensor: type {name!r} cannot become dr_thinlens "
                          "(expected perspective, thinlens or dr_thinlens)")
+    out = dict(x_fov=_scalar(p["x_fov"]), near_clip=float(p["near_clip"]), far_clip=float(p["far_clip"]))
+    if name == "PerspectiveCamera":
+        for k in ("principal_point_offset_x", "principal_point_offset_y"):
+            if k in p and abs(_scalar(p[k])) > 0:
+                raise ValueError(f"sensor: perspective {k} = {_scalar(p[k])} is not supported by dr_thinlens")
+        out.update(focus_dist=None, defocus_angle=0.0)
+    elif name == "ThinLensCamera":
+        out.update(lens_from_builtin(_scalar(p["focus_distance"]), _scalar(p["aperture_radius"])))
+        # the built-in replaces a zero aperture by machine epsilon: that is a pinhole
+        if _scalar(p["aperture_radius"]) <= 1e-6 * out["focus_dist"]:
+            out["defocus_angle"] = 0.0
     return out
 
 
@@ -138,16 +138,8 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
     if first.get_medium() is not None:
         sensor_dict["medium"] = first.get_medium()
 
-    d = {"type": "scene", "integrator": scene.integrator(), "sensor_0": sensor_dict}
-    for i, s in enumerate(sensors[1:], 1):
-        d[f"sensor_{i}"] = s
-    for i, sh in enumerate(scene.shapes()):
-        d[f"shape_{i}"] = sh
-    for i, e in enumerate(scene.emitters()):
-        if e.get_shape() is None:  # area emitters come with their shape
-            d[f"emitter_{i}"] = e
     try:
-        return mi.load_dict(d)
+        return scenes.with_sensor(scene, sensor_dict)
     except Exception as e:
         raise ValueError(f"scene cannot take the dr_thinlens sensor: {_first_line(e)}") from None
 
@@ -169,7 +161,7 @@ def film_size(scene) -> tuple[int, int]:
 
 def get_lens(scene) -> tuple[float, float]:
     s = sensor_of(scene)
-    return float(s.focus_dist[0]), float(s.defocus_angle[0])
+    return _scalar(s.focus_dist), _scalar(s.defocus_angle)
 
 
 def set_lens(scene, *, focus_dist=None, defocus_angle=None) -> "_sensor.DrThinLensSensor":

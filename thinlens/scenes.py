@@ -65,3 +65,45 @@ def write_textures(directory: Path = EXAMPLES_DIR) -> list[Path]:
         mpimg.imsave(p, smooth_noise_texture(256, seed))
         paths.append(p)
     return paths
+
+
+def with_sensor(scene, sensor) -> "mi.Scene":
+    """A new scene with ``scene``'s integrator, shapes and emitters and ``sensor`` first.
+
+    ``sensor`` is a sensor dict or object; the scene's other sensors follow it.
+    Shapes and emitters are shared, not copied.
+    """
+    import mitsuba as mi
+    d = {"type": "scene", "integrator": scene.integrator(), "sensor_0": sensor}
+    for i, s in enumerate(scene.sensors()[1:], 1):
+        d[f"sensor_{i}"] = s
+    for i, sh in enumerate(scene.shapes()):
+        d[f"shape_{i}"] = sh
+    for i, e in enumerate(scene.emitters()):
+        if e.get_shape() is None:  # area emitters come with their shape
+            d[f"emitter_{i}"] = e
+    return mi.load_dict(d)
+
+
+def builtin_twin(scene, kind: str = "thinlens"):
+    """Mitsuba's own camera with the same pose, fov, film, sampler and lens as the scene's dr_thinlens.
+
+    ``kind="thinlens"``: aperture_radius = focus_dist * tan(defocus_angle / 2);
+    ``kind="perspective"``: the pinhole. The sensor is built anew (own film and
+    sampler objects of the same settings), so both scenes can render side by side.
+    """
+    import mitsuba as mi
+    import numpy as np
+    from .render import builtin_thinlens_params, get_lens, sensor_of
+    from .sensor import _matrix
+    s = sensor_of(scene)
+    film, sampler = s.film(), s.sampler()
+    d = {"type": kind, "fov": float(np.asarray(s.x_fov).ravel()[0]), "fov_axis": "x",
+         "near_clip": s.near_clip, "far_clip": s.far_clip,
+         "to_world": mi.ScalarTransform4f(_matrix(s.to_world).astype(np.float32)),
+         "film": film, "sampler": sampler}
+    if kind == "thinlens":
+        d.update(builtin_thinlens_params(*get_lens(scene)))
+    elif kind != "perspective":
+        raise ValueError(f"kind: expected 'thinlens' or 'perspective', got {kind!r}")
+    return with_sensor(scene, d)

@@ -177,9 +177,9 @@ class DrThinLensSensor(mi.Sensor):
         self._resolution = (int(size[0]), int(size[1]))
         aspect = size[0] / size[1]
 
-        if props.has_property("fov") and props.has_property("focal_length"):
+        if "fov" in props and "focal_length" in props:
             raise ValueError("fov and focal_length: give one of them, not both")
-        if props.has_property("focal_length"):
+        if "focal_length" in props:
             fl = props.get("focal_length")
             fl = float(str(fl).lower().removesuffix("mm"))
             if not (math.isfinite(fl) and fl > 0):

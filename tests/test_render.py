@@ -1,0 +1,136 @@
+"""render(), jacobian(), load_scene() and their input checks."""
+import math
+
+import mitsuba as mi
+import numpy as np
+import pytest
+from conftest import H, W
+
+import thinlens as tl
+from thinlens.scenes import example_path
+
+
+def test_render_shape_dtype_and_determinism(example):
+    s = example("tilted_plane", focus_dist=4.0, defocus_angle=2.0)
+    a = tl.render(s, seed=5)
+    assert a.shape == (H, W, 3) and a.dtype == np.float32
+    assert np.array_equal(a, tl.render(s, seed=5))
+    assert not np.array_equal(a, tl.render(s, seed=6))
+
+
+def test_jacobian_matches_central_differences(example):
+    """Interior derivatives on the tilted plane (no occlusion edges) against CRN finite differences.
+
+    With common random numbers the FD of the same estimator differs from its exact
+    derivative only by truncation, which bilinear texture kinks make O(sqrt(h)) here.
+    That error is measured by halving the step: the AD Jacobian must lie within
+    3x the FD's own measured error (as relative L2 over pixels), and a Jacobian
+    off by 5% would not.
+    """
+    s = example("tilted_plane", spp=32)
+    f0, a0 = 4.0, 3.0
+    R = lambda f, a, seed: tl.render(s, focus_dist=f, defocus_angle=a, seed=seed).astype(np.float64)
+    for seed in (0, 1):
+        img, J = tl.jacobian(s, focus_dist=f0, defocus_angle=a0, seed=seed)
+        assert J.shape == (H, W, 3, 2)
+        for k, (x0, step) in enumerate([(f0, 1e-3 * f0), (a0, 1e-3 * a0)]):
+            def fd(h):
+                if k == 0:
+                    return (R(f0 + h, a0, seed) - R(f0 - h, a0, seed)) / (2 * h)
+                return (R(f0, a0 + h, seed) - R(f0, a0 - h, seed)) / (2 * h)
+            d1, d2 = fd(step), fd(step / 2)
+            fd_err = np.linalg.norm(d1 - d2) / np.linalg.norm(d2)
+            err = np.linalg.norm(J[..., k] - d2) / np.linalg.norm(d2)
+            assert err < 3 * fd_err + 1e-3, (seed, k, err, fd_err)
+            assert 0.05 > 3 * fd_err + 1e-3  # the test can tell a 5% error
+
+
+def test_jacobian_is_zero_mean_at_pinhole_for_angle(example):
+    """At defocus_angle 0 no lens sample is drawn; d/d(angle) vanishes (blur is even in the radius)."""
+    s = example("tilted_plane", spp=8)
+    _, J = tl.jacobian(s, focus_dist=4.0, defocus_angle=0.0, seed=0)
+    assert np.all(np.isfinite(J)) and np.abs(J[..., 1]).max() == 0.0
+
+
+@pytest.mark.parametrize("kind", ["perspective", "thinlens", "dr_thinlens"])
+def test_load_scene_converts_sensor_kinds(kind):
+    f, a = 3.0, 4.0
+    sensor = {"type": kind, "fov": 35.0, "fov_axis": "y", "id": "my_cam",
+              "to_world": mi.ScalarTransform4f().look_at([1, 2, 0], [1, 2, 5], [0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": 24, "height": 16}, "sampler": {"type": "stratified", "sample_count": 4}}
+    if kind == "thinlens":
+        sensor.update(tl.builtin_thinlens_params(f, a))
+    elif kind == "dr_thinlens":
+        sensor.update(focus_dist=f, defocus_angle=a)
+    scene = tl.load_scene({"type": "scene", "integrator": {"type": "direct"}, "sensor": sensor,
+                           "s": {"type": "sphere", "center": [1, 2, 4]}, "e": {"type": "constant"}})
+    s = tl.sensor_of(scene)
+    got_f, got_a = tl.get_lens(scene)
+    if kind == "perspective":
+        assert got_a == 0.0
+    else:
+        assert math.isclose(got_f, f, rel_tol=1e-6) and math.isclose(got_a, a, rel_tol=1e-5)
+    assert s.id() == "my_cam"
+    assert tuple(s.film().size()) == (24, 16)
+    assert s.sampler().sample_count() == 4 and s.sampler().class_name() == "StratifiedSampler"
+    assert math.isclose(float(mi.traverse(s)["x_fov"][0]),
+                        math.degrees(2 * math.atan(math.tan(math.radians(17.5)) * 1.5)), rel_tol=1e-5)
+    assert np.allclose(np.array(s.to_world.matrix).reshape(4, 4)[:3, 3], [1, 2, 0])
+    # overrides
+    scene2 = tl.load_scene(scene, focus_dist=7.0, defocus_angle=1.5)
+    assert tl.get_lens(scene2) == pytest.approx((7.0, 1.5))
+
+
+def test_builtin_params_round_trip():
+    d = tl.builtin_thinlens_params(5.0, 10.0)
+    assert math.isclose(d["aperture_radius"], 5.0 * math.tan(math.radians(5.0)))
+    assert tl.lens_from_builtin(**d) == pytest.approx(dict(focus_dist=5.0, defocus_angle=10.0))
+
+
+@pytest.mark.parametrize("bad", [dict(focus_dist=0.0), dict(focus_dist=-1.0), dict(focus_dist=math.inf),
+                                 dict(focus_dist=math.nan), dict(defocus_angle=-0.1), dict(defocus_angle=180.0),
+                                 dict(defocus_angle=math.nan), dict(defocus_angle=math.inf)])
+def test_bad_lens_values_raise(example, bad):
+    s = example("tilted_plane", spp=4, focus_dist=4.0, defocus_angle=1.0)
+    name = next(iter(bad))
+    with pytest.raises(ValueError, match=name):
+        tl.render(s, **bad)
+    with pytest.raises(ValueError, match=name):
+        tl.load_scene(example_path("tilted_plane"), width=8, height=8, **bad)
+    # nothing changed on failure
+    assert tl.get_lens(s) == (4.0, 1.0)
+
+
+@pytest.mark.parametrize("kw, name", [(dict(aperture="square"), "aperture"), (dict(fov_axis="z"), "fov_axis"),
+                                      (dict(fov=180.0), "fov"), (dict(focus_dist=-2.0), "focus_dist"),
+                                      (dict(defocus_angle=200.0), "defocus_angle"),
+                                      (dict(to_world=mi.ScalarTransform4f().scale(2.0)), "to_world")])
+def test_bad_sensor_properties_raise(kw, name):
+    with pytest.raises(Exception, match=name):
+        mi.load_dict({"type": "dr_thinlens", "film": {"type": "hdrfilm", "width": 8, "height": 8}, **kw})
+
+
+def test_bad_scene_inputs(tmp_path):
+    with pytest.raises(ValueError, match="no such file"):
+        tl.load_scene(tmp_path / "missing.xml")
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<scene version='3.0.0'><shape type='nope'/></scene>")
+    with pytest.raises(ValueError, match="broken.xml"):
+        tl.load_scene(broken)
+    with pytest.raises(ValueError, match="sensor"):
+        tl.load_scene({"type": "scene", "sensor": {"type": "orthographic"}})
+    with pytest.raises(ValueError, match="spp"):
+        tl.render(tl.load_scene(example_path("tilted_plane"), width=8, height=8), spp=0)
+
+
+def test_scalar_variant_renders_forward(tmp_path):
+    """scalar_rgb works for forward renders (in a child process: variants are process-wide)."""
+    import subprocess
+    import sys
+    code = ("import mitsuba as mi; mi.set_variant('scalar_rgb'); import thinlens as tl;"
+            "from thinlens.scenes import example_path;"
+            "s = tl.load_scene(example_path('spheres'), width=12, height=8, spp=2, focus_dist=6.0, defocus_angle=3.0);"
+            "img = tl.render(s); print(img.shape, float(img.mean()) > 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "(8, 12, 3) True" in r.stdout
