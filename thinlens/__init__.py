@@ -9,7 +9,7 @@ Read the data's way through the package in this order:
 ``render``    load_scene, render, jacobian
 ``imageio``   EXR/PNG I/O with metadata
 ``bridge``    JAX functions over Dr.Jit renders (imports JAX)
-``fit``       recovering focus_dist and defocus_angle (imports JAX)
+``fitting``   fit(): recovering focus_dist and defocus_angle (imports JAX)
 
 ``import thinlens`` selects a variant if none is set (CUDA when it works, else
 LLVM) and registers ``dr_thinlens``. Forward-only use never imports JAX.
@@ -33,7 +33,7 @@ from .render import (builtin_thinlens_params, film_size, get_lens, jacobian,  # 
                      lens_from_builtin, load_scene, render, render_progressive, sensor_of, set_lens)
 from .sensor import defocus_radius  # noqa: E402
 
-_LAZY = {"fit": "fit", "FitResult": "fit", "lens_image": "bridge"}
+_LAZY = {"fit": "fitting", "FitResult": "fitting", "SOLVERS": "fitting", "lens_image": "bridge"}
 
 
 def __getattr__(name):

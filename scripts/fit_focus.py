@@ -1,0 +1,64 @@
+#!/usr/bin/env python3
+"""Recover focus_dist and defocus_angle of a scene's camera from a target image.
+
+    python scripts/fit_focus.py SCENE TARGET [--init F,A] [--spp N] [--solver S]
+                                [--json OUT.json] [--plot OUT.png] [--seed S] [--no-edges]
+
+SCENE: Mitsuba XML whose first sensor is perspective, thinlens or dr_thinlens
+(geometry, materials, lights, pose and fov known; its lens values are ignored).
+TARGET: the image (EXR linear; PNG/JPEG decoded from sRGB) at the film's size.
+Prints estimates ± stderr, whether it converged, renders and seconds; the JSON
+holds the FitResult fields; the plot shows loss against iteration and time,
+the parameter path, and target | fit | residual. Bad input: one line, exit 2,
+nothing written.
+"""
+import argparse
+import sys
+from pathlib import Path
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scene")
+    ap.add_argument("target")
+    ap.add_argument("--init", default=None, help="F,A: start at focus_dist F, defocus_angle A (default: blind search)")
+    ap.add_argument("--spp", type=int, default=None, help="samples per pixel of the final stage")
+    ap.add_argument("--solver", default="levenberg-marquardt",
+                    help="levenberg-marquardt, gauss-newton, bfgs or nelder-mead")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None, help="write the FitResult here")
+    ap.add_argument("--plot", default=None, help="write a figure here (PNG)")
+    ap.add_argument("--no-edges", action="store_true", help="interior derivatives only (for comparison)")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+
+    from thinlens.cli import UsageError, parse_pair
+    init = parse_pair(args.init, "--init") if args.init else None
+    for opt in (args.json, args.plot):
+        if opt and not Path(opt).parent.exists():
+            raise UsageError(f"output {opt!r}: directory {str(Path(opt).parent)!r} does not exist")
+
+    import thinlens as tl
+    from thinlens.fitting import SOLVERS, _check_init
+    if args.solver not in SOLVERS:
+        raise UsageError(f"--solver: unknown value {args.solver!r}; expected one of {', '.join(SOLVERS)}")
+    _check_init(init)
+    if args.spp is not None and args.spp < 2:
+        raise UsageError(f"--spp must be >= 2, got {args.spp}")
+    target = tl.read_image(args.target)
+    scene = tl.load_scene(args.scene)
+    kw = {} if not args.no_edges else {"edges": False}
+    result = tl.fit(scene, target, init=init, spp=args.spp, solver=args.solver, seed=args.seed,
+                    progress=not args.quiet, **kw)
+    print(result.summary())
+    if args.json:
+        result.to_json(args.json)
+    if args.plot:
+        from thinlens.plots import plot_fit
+        plot_fit(scene, target, result, args.plot)
+    return 0 if result.converged else 1
+
+
+if __name__ == "__main__":
+    from thinlens.cli import run
+    sys.exit(run(main))

@@ -1,0 +1,684 @@
+"""Recovering focus_dist and defocus_angle from a target image.
+
+The data's way through :func:`fit`:
+
+1. **Checks.** The target must match the film (H, W); NaN/Inf pixels are
+   masked with a warning; a constant target is refused.
+2. **What the scene needs.** :func:`choose_integrator` renders with the
+   scene's own integrator unless a cheaper one gives the same image for this
+   scene (checked by rendering). Only the two lens parameters carry
+   derivatives.
+3. **Parameterisation.** The solvers work on ``s = z_ref / focus_dist``
+   (scaled inverse focus: blur is affine in it at a fixed depth) and
+   ``v = log tan(defocus_angle / 2)``; every (s > 0, v) is a valid lens, so
+   the bounds focus_dist > 0 and 0 < defocus_angle < 180 hold by
+   construction. Results are reported in world units and degrees.
+4. **Blind start** (no ``init``). A grid over the scene's depth range (from
+   pinhole rays) and over blur sizes from a fraction of a pixel to a third of
+   the image, at reduced resolution and spp, scored by the noise-corrected
+   loss below. The two best separate basins are refined (the twin solution
+   on the other side of the nearer depth is one of them) and the better
+   kept; a warning is given when the runner-up is within noise.
+5. **Refinement** at full resolution with the chosen optimistix solver, in
+   stages of growing spp, each with fresh Monte Carlo seeds and common random
+   numbers within the stage (the objective is then deterministic).
+6. **Uncertainty.** A cluster-robust sandwich covariance (8x8-pixel clusters,
+   for pixel filters that correlate neighbours) from the Jacobian and
+   residuals at the optimum; it includes the target's and the render's noise.
+   Directions that the image does not determine get warnings naming the
+   parameter and a large (possibly infinite) stderr.
+
+Monte Carlo noise and bias. A render with few samples has variance that
+grows with the aperture, so the plain L2 loss ``E|I - T|^2 = |E I - T|^2 +
+Var I`` prefers less blur. The fix here:
+
+- least squares (Levenberg–Marquardt, Gauss–Newton): the residual uses seed
+  a and its Jacobian seed b (independent); the stationary condition
+  J_b^T r_a = 0 then has expectation J^T (E I - T) = 0, whose root is the
+  noise-free optimum. Levenberg–Marquardt's step acceptance still compares the
+  biased |r_a|^2, so its result is polished by decorrelated Gauss–Newton
+  steps (which always accept) at the final spp;
+- scalar minimisers (BFGS, Nelder–Mead): the loss mean((I_a - T)(I_b - T))
+  with two independent half-spp renders, whose expectation is |E I - T|^2
+  with no variance term.
+
+``scripts/noise_bias.py`` measures both, before and after.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SOLVERS = ("levenberg-marquardt", "gauss-newton", "bfgs", "nelder-mead")
+PARAMS = ("focus_dist", "defocus_angle")
+
+#: Pixel blocks for the cluster-robust covariance (pixel filters correlate neighbours).
+CLUSTER = 8
+
+
+@dataclass
+class FitResult:
+    """The outcome of :func:`fit`, in world units and degrees.
+
+    ``history`` holds one entry per renderer evaluation: ``stage`` (blind,
+    coarse*, refine*, final, polish), ``iteration`` (the solver's iteration in
+    that stage, or the blind grid point), ``kind`` (render, jacobian, or
+    corrected for a noise-corrected grid loss), ``params`` [focus_dist,
+    defocus_angle], ``loss`` (mean squared masked residual there),
+    ``renders`` (renderer calls so far: a primal render or a Jacobian counts
+    one each) and ``wall_time`` (seconds since the start).
+    """
+
+    focus_dist: float
+    defocus_angle: float
+    focus_dist_stderr: float
+    defocus_angle_stderr: float
+    converged: bool
+    message: str
+    warnings: list = field(default_factory=list)
+    history: list = field(default_factory=list)
+    renders: int = 0
+    wall_time_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_json(self, path) -> None:
+        """Write the result's fields as JSON, atomically."""
+        import os
+        import tempfile
+        from pathlib import Path
+        path = Path(path)
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent or ".")
+        with os.fdopen(fd, "w") as fh:
+            json.dump(self.to_dict(), fh, indent=1)
+        os.replace(tmp, path)
+
+    def summary(self) -> str:
+        lines = [f"focus_dist    = {self.focus_dist:.6g} ± {self.focus_dist_stderr:.3g}",
+                 f"defocus_angle = {self.defocus_angle:.6g} ± {self.defocus_angle_stderr:.3g} deg",
+                 f"converged: {self.converged} ({self.message})",
+                 f"renders: {self.renders}, wall time: {self.wall_time_s:.1f} s"]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------
+# Parameterisation
+# --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Coords:
+    """(focus_dist, defocus_angle) <-> (s, v) = (z_ref / focus_dist, log tan(angle / 2))."""
+
+    z_ref: float
+
+    def to_internal(self, focus_dist, defocus_angle):
+        return np.array([self.z_ref / focus_dist, math.log(math.tan(math.radians(defocus_angle) / 2))])
+
+    def to_lens(self, z):
+        """JAX or numpy: internal (2,) -> [focus_dist, defocus_angle]."""
+        import jax.numpy as jnp
+        s = jnp.maximum(z[0], 1e-12)
+        return jnp.stack([self.z_ref / s, jnp.degrees(2.0 * jnp.arctan(jnp.exp(z[1])))])
+
+    def to_lens_np(self, z):
+        return float(self.z_ref / max(float(z[0]), 1e-12)), math.degrees(2 * math.atan(math.exp(float(z[1]))))
+
+
+# --------------------------------------------------------------------------
+# What the scene needs
+# --------------------------------------------------------------------------
+
+def scene_depths(scene, n: int = 48) -> np.ndarray:
+    """Camera-axis depths of the surfaces seen by pinhole rays through an n x n grid (misses dropped)."""
+    import drjit as dr
+    import mitsuba as mi
+    from .render import sensor_of
+    s = sensor_of(scene)
+    u = (np.arange(n) + 0.5) / n
+    x, y = np.meshgrid(u, u)
+    pos = mi.Point2f(mi.Float(x.ravel().astype(np.float32)), mi.Float(y.ravel().astype(np.float32)))
+    with dr.suspend_grad():
+        near_p = s.near_point(pos)
+        d = dr.normalize(mi.Vector3f(near_p))
+        ray = mi.Ray3f(s.to_world @ mi.Point3f(0.0), s.to_world @ d)
+        si = scene.ray_intersect(ray)
+        z = np.array(si.t * d.z)
+        valid = np.array(si.is_valid())
+    return z[valid & np.isfinite(z)]
+
+
+def choose_integrator(scene, *, spp: int = 4, size: int = 24):
+    """The cheapest integrator that renders this scene's image exactly as its own; and why.
+
+    Candidates are checked by rendering a small crop-free version with the
+    same seed; the scene's integrator is kept unless a candidate's image is
+    the same to float rounding. Today's candidate: ``direct`` with no BSDF
+    samples when every emitter is a delta light (a BSDF sample can never hit
+    one, so those samples only cost time).
+    """
+    import mitsuba as mi
+    from .render import get_lens, load_scene, render
+    from .scenes import with_sensor
+    integ = scene.integrator()
+    name = integ.class_name()
+    if name != "DirectIntegrator":
+        return integ, f"{name} (the scene's own)"
+    emitters = scene.emitters()
+    delta = [e.is_delta_light() if hasattr(e, "is_delta_light") else
+             bool(int(e.flags()) & int(mi.EmitterFlags.Delta)) for e in emitters]
+    if not emitters or not all(delta):
+        return integ, f"{name} (the scene's own)"
+    props = str(integ)
+    emitter_samples = 1
+    for line in props.splitlines():
+        if "emitter_samples" in line:
+            emitter_samples = int(line.split("=")[1].strip(" ,"))
+    if "bsdf_samples = 0" in props:
+        return integ, f"{name} (the scene's own, already without BSDF samples)"
+    cheap = mi.load_dict({"type": "direct", "emitter_samples": emitter_samples, "bsdf_samples": 0})
+    f, a = get_lens(scene)
+    from .render import sensor_of
+    sens = sensor_of(scene)
+    small = load_scene(with_sensor(scene, {"type": "dr_thinlens", "focus_dist": f, "defocus_angle": max(a, 1.0),
+                                           "fov": float(np.asarray(sens.x_fov).ravel()[0]),
+                                           "to_world": mi.ScalarTransform4f(np.array(sens.to_world.matrix, dtype=np.float32).reshape(4, 4)),
+                                           "film": {"type": "hdrfilm", "width": size, "height": size},
+                                           "sampler": {"type": "independent", "sample_count": spp}}))
+    ref = render(small, seed=11)
+    alt = render(small, seed=11, integrator=cheap)
+    if np.abs(ref - alt).max() <= 1e-5 * max(1.0, float(np.abs(ref).max())):
+        return cheap, f"direct with bsdf_samples=0 (all emitters are delta lights; same image checked by rendering)"
+    return integ, f"{name} (the scene's own; the cheaper candidate rendered differently)"
+
+
+# --------------------------------------------------------------------------
+# Levels: the scene and target at a resolution
+# --------------------------------------------------------------------------
+
+@dataclass
+class Level:
+    scene: object
+    target: np.ndarray      # (h, w, c) float64, masked pixels zero
+    weight: np.ndarray      # (h, w, 1) float64, 1 for used pixels, 0 otherwise
+    factor: int
+
+    @property
+    def n_used(self) -> float:
+        return float(self.weight.sum()) * self.target.shape[-1]
+
+
+def _downsample(img: np.ndarray, k: int) -> np.ndarray:
+    h, w = img.shape[0] // k, img.shape[1] // k
+    return img[: h * k, : w * k].reshape(h, k, w, k, -1).mean(axis=(1, 3))
+
+
+def _level(scene, target, weight, k: int, spp: int, integrator) -> Level:
+    import mitsuba as mi
+    from .render import get_lens, load_scene, sensor_of
+    from .scenes import with_sensor
+    if k == 1:
+        return Level(scene, target, weight, 1)
+    s = sensor_of(scene)
+    h, w = target.shape[0] // k, target.shape[1] // k
+    f, a = get_lens(scene)
+    small = with_sensor(scene, {"type": "dr_thinlens", "focus_dist": f, "defocus_angle": a, "aperture": s.aperture,
+                                "fov": float(np.asarray(s.x_fov).ravel()[0]), "near_clip": s.near_clip,
+                                "far_clip": s.far_clip,
+                                "to_world": mi.ScalarTransform4f(np.array(s.to_world.matrix, dtype=np.float32).reshape(4, 4)),
+                                "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
+                                "sampler": {"type": "independent", "sample_count": spp}})
+    wt = _downsample(weight, k)
+    tg = np.where(wt > 0, _downsample(target * weight, k) / np.maximum(wt, 1e-12), 0.0)
+    return Level(load_scene(small), tg, (wt > 0.999).astype(np.float64), k)
+
+
+def _coarse_factor(h: int, w: int, max_width: int = 64) -> int:
+    g = math.gcd(h, w)
+    best = 1
+    for k in range(1, g + 1):
+        if g % k == 0 and w // k >= 16 and h // k >= 8:
+            best = k
+            if w // k <= max_width:
+                break
+    return best
+
+
+# --------------------------------------------------------------------------
+# The fit
+# --------------------------------------------------------------------------
+
+class _Run:
+    """Book-keeping shared by all stages: renderer calls, history, time, progress."""
+
+    def __init__(self, progress: bool):
+        self.t0 = time.perf_counter()
+        self.renders = 0
+        self.history = []
+        self.stage = ""
+        self.iteration = 0
+        self.bar = None
+
+    def counter(self, level: Level):
+        """Host-side hook of the bridge: every renderer call becomes a history entry."""
+        def count(kind, params, img):
+            self.renders += 1
+            r = (img.astype(np.float64) - level.target) * level.weight
+            self.log(kind, params, float(np.sum(r * r) / level.n_used))
+        return count
+
+    def log(self, kind, params, loss):
+        self.history.append(dict(stage=self.stage, iteration=int(self.iteration), kind=kind,
+                                 params=[float(params[0]), float(params[1])], loss=float(loss),
+                                 renders=int(self.renders), wall_time=float(time.perf_counter() - self.t0)))
+
+    def step_done(self, params):
+        self.iteration += 1
+        if self.bar is not None:
+            loss = self.history[-1]["loss"] if self.history else float("nan")
+            self.bar.set_postfix_str(f"{self.stage}: f={params[0]:.4g} a={params[1]:.4g} loss={loss:.3g}")
+            self.bar.update(1)
+
+
+def _seeds(seed: int, k: int) -> int:
+    import mitsuba as mi
+    return int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, k)[0])
+
+
+def _optimistix_solver(name, rtol, atol):
+    import optimistix as optx
+    if name == "levenberg-marquardt":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    if name == "gauss-newton":
+        return optx.GaussNewton(rtol=rtol, atol=atol)
+    if name == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    if name == "nelder-mead":
+        return optx.NelderMead(rtol=rtol, atol=atol)
+    raise ValueError(f"solver: unknown value {name!r}; expected one of {', '.join(SOLVERS)}")
+
+
+def _objective(level: Level, coords: Coords, kind: str, spp: int, seeds, run: _Run, integrator, edges,
+               decorrelated: bool):
+    """The function optimistix sees, for ``kind`` in {"least_squares", "scalar"}.
+
+    Least squares: residual (I_a - T) with the Jacobian from seed b when
+    ``decorrelated`` (else from seed a: the exact derivative of the CRN
+    objective). Scalar: mean((I_a - T)(I_b - T)) from two half-spp renders,
+    each differentiated consistently.
+    """
+    import jax
+    import jax.numpy as jnp
+    from .bridge import lens_image
+    tgt = jnp.asarray(level.target)
+    wt = jnp.asarray(level.weight)
+    norm = 1.0 / math.sqrt(level.n_used)
+    if kind == "least_squares":
+        img = lens_image(level.scene, spp=spp, seed=seeds[0], jac_seed=seeds[1] if decorrelated else seeds[0],
+                         integrator=integrator, edges=edges, counter=run.counter(level))
+
+        def resid(z):
+            return (img(coords.to_lens(z)).astype(jnp.float64) - tgt) * wt * norm
+        return resid
+    half = max(1, spp // 2)
+    ia = lens_image(level.scene, spp=half, seed=seeds[0], integrator=integrator, edges=edges, counter=run.counter(level))
+    ib = lens_image(level.scene, spp=half, seed=seeds[1], integrator=integrator, edges=edges, counter=run.counter(level))
+
+    def loss(z):
+        p = coords.to_lens(z)
+        ra = (ia(p).astype(jnp.float64) - tgt) * wt
+        rb = (ib(p).astype(jnp.float64) - tgt) * wt
+        return jnp.sum(ra * rb) * norm * norm
+    del jax
+    return loss
+
+
+def _scaled(fn, z0, kind):
+    """``fn`` divided by its Gauss-Newton scale at z0, so that solver damping and tolerances are scale-free.
+
+    Least squares: c = |J|_F / sqrt(2) (J^T J / c^2 has trace 2); scalar:
+    c = |grad|. One Jacobian (or gradient) evaluation at the stage's start.
+    """
+    import jax
+    import jax.numpy as jnp
+    z0 = jnp.asarray(z0, dtype=jnp.float64)
+    if kind == "least_squares":
+        J = jax.jacfwd(fn)(z0)
+        c = jnp.sqrt(jnp.sum(J * J) / 2.0)
+        c = float(c) if float(c) > 0 else 1.0
+        return lambda z, args: (fn(z) / c, None)
+    g = jax.grad(fn)(z0)
+    c = float(jnp.linalg.norm(g))
+    c = c if c > 0 else 1.0
+    return lambda z, args: (fn(z) / c, None)
+
+
+def _solve(name, fn, z0, *, max_steps, rtol, atol, run: _Run, stage: str, coords: Coords, xtol=1e-4):
+    """Manual optimistix stepping, one history entry per iteration. Returns (z, ok, message)."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import optimistix as optx
+    solver = _optimistix_solver(name, rtol, atol)
+    y = jnp.asarray(z0, dtype=jnp.float64)
+    f_struct, aux_struct = jax.eval_shape(lambda y: fn(y, None), y)
+    options, tags = {}, frozenset()
+    state = solver.init(fn, y, None, options, f_struct, aux_struct, tags)
+    step = eqx.filter_jit(lambda y, state: solver.step(fn, y, None, options, state, tags))
+    terminate = eqx.filter_jit(lambda y, state: solver.terminate(fn, y, None, options, state, tags))
+    result = optx.RESULTS.successful
+    done = False
+    run.stage, run.iteration = stage, 0
+    still = rejected = 0
+    for it in range(max_steps):
+        y_prev = np.asarray(y)
+        y, state, _ = step(y, state)
+        if not bool(jnp.all(jnp.isfinite(y))):
+            return np.asarray(y), False, f"{stage}: {name} produced a non-finite iterate"
+        run.step_done(coords.to_lens_np(np.asarray(y)))
+        done, result = terminate(y, state)
+        # optimistix's own test compares residuals pixel by pixel, which float32 renders
+        # never settle to, and a trust-region solver that rejects every step at the float32
+        # optimum never tests at all: the iterate settling (tiny moves twice, or no accepted
+        # move four times in a row) ends the stage as well.
+        moved = float(np.max(np.abs(np.asarray(y) - y_prev)))
+        if moved == 0.0:
+            rejected += 1
+        else:
+            rejected = 0
+            still = still + 1 if moved < xtol else 0
+        if bool(done) or still >= 2 or rejected >= 4:
+            done, result = True, optx.RESULTS.successful
+            break
+    if not bool(done):
+        return np.asarray(y), False, f"{stage}: {name} stopped after {max_steps} iterations without converging"
+    if result != optx.RESULTS.successful:
+        return np.asarray(y), False, f"{stage}: {name}: {optx.RESULTS[result]}"
+    return np.asarray(y), True, f"{stage}: {name} converged in {it + 1} iterations"
+
+
+def _check_target(scene, target, mask, warnings):
+    from .render import film_size
+    t = np.asarray(target, dtype=np.float64)
+    if t.ndim == 2:
+        t = t[..., None]
+    h, w = film_size(scene)
+    if t.ndim != 3 or t.shape[:2] != (h, w):
+        raise ValueError(f"target: size {t.shape[1] if t.ndim > 1 else '?'}x{t.shape[0]} (WxH) does not match "
+                         f"the film's {w}x{h}")
+    weight = np.ones((h, w, 1))
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.shape[:2] != (h, w):
+            raise ValueError(f"mask: shape {m.shape} does not match the film's {h}x{w} (HxW)")
+        weight *= (m.reshape(h, w, -1).astype(bool).all(axis=-1, keepdims=True))
+    bad = ~np.all(np.isfinite(t), axis=-1, keepdims=True)
+    if bad.any():
+        frac = bad.mean()
+        if frac > 0.5:
+            raise ValueError(f"target: {100 * frac:.0f}% of its pixels are NaN or Inf")
+        warnings.append(f"target: {int(bad.sum())} NaN/Inf pixels masked out")
+        weight = weight * ~bad
+        t = np.where(bad, 0.0, t)
+    if weight.sum() < 16:
+        raise ValueError(f"target: only {int(weight.sum())} usable pixels")
+    used = t[np.broadcast_to(weight > 0, t.shape)]
+    if float(used.max() - used.min()) <= 1e-6 * max(1.0, float(np.abs(used).max())):
+        raise ValueError(f"target: constant image (value {float(used.mean()):.6g}): nothing to fit")
+    return t * weight, weight
+
+
+def _check_init(init):
+    from .sensor import check_defocus_angle, check_focus_dist
+    if init is None:
+        return None
+    try:
+        f, a = (float(x) for x in init)
+    except (TypeError, ValueError):
+        raise ValueError(f"init: expected (focus_dist, defocus_angle), got {init!r}") from None
+    check_focus_dist(f)
+    check_defocus_angle(a)
+    if a <= 0:
+        raise ValueError(f"init: defocus_angle must be > 0 to start a fit (got {a!r}); "
+                         "a pinhole has no blur to fit")
+    return f, a
+
+
+def _corrected_loss(level, spp, seeds, lens, integrator):
+    """mean((I_a - T)(I_b - T)) at half spp each, and its per-pixel terms (for a standard error)."""
+    from .render import render
+    f, a = lens
+    ra = (render(level.scene, focus_dist=f, defocus_angle=a, spp=max(1, spp // 2), seed=seeds[0],
+                 integrator=integrator) - level.target) * level.weight
+    rb = (render(level.scene, focus_dist=f, defocus_angle=a, spp=max(1, spp // 2), seed=seeds[1],
+                 integrator=integrator) - level.target) * level.weight
+    terms = (ra * rb).sum(axis=-1)
+    return float(terms.sum() / level.n_used), terms
+
+
+def _cluster_sums(x: np.ndarray, k: int = CLUSTER) -> np.ndarray:
+    """Sum an (H, W, ...) array over k x k pixel blocks (edge blocks partial)."""
+    h, w = x.shape[:2]
+    hp, wp = -(-h // k) * k, -(-w // k) * k
+    pad = np.zeros((hp, wp) + x.shape[2:])
+    pad[:h, :w] = x
+    return pad.reshape(hp // k, k, wp // k, k, *x.shape[2:]).sum(axis=(1, 3)).reshape(-1, *x.shape[2:])
+
+
+def covariance(jac: np.ndarray, resid: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Cluster-robust sandwich covariance of (focus_dist, defocus_angle) from J (H,W,C,2) and r (H,W,C)."""
+    J = jac * weight[..., None]
+    r = resid * weight
+    A = np.einsum("hwck,hwcl->kl", J, J)
+    g = _cluster_sums(np.einsum("hwck,hwc->hwk", J, r))
+    B = g.T @ g
+    with np.errstate(all="ignore"):
+        try:
+            Ai = np.linalg.inv(A)
+            if not np.all(np.isfinite(Ai)) or np.linalg.cond(A) > 1e14:
+                raise np.linalg.LinAlgError
+        except np.linalg.LinAlgError:
+            return np.full((2, 2), np.inf)
+    return Ai @ B @ Ai
+
+
+def _max_blur_px(scene, lens, depths) -> float:
+    from .render import film_size, sensor_of
+    f, a = lens
+    s = sensor_of(scene)
+    h, w = film_size(scene)
+    pix = 2 * math.tan(math.radians(float(np.asarray(s.x_fov).ravel()[0])) / 2) / w
+    t = math.tan(math.radians(a) / 2)
+    return float(np.max(t * np.abs(1 - f / depths)) / pix) if len(depths) else 0.0
+
+
+def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mask=None, seed=0, progress=True,
+        edges=True, max_steps=40, rtol=1e-4, atol=1e-7, blind_spp=8) -> FitResult:
+    """Recover (focus_dist, defocus_angle) of the scene's camera from ``target``.
+
+    ``scene``: a scene from :func:`thinlens.load_scene` (geometry, materials,
+    lights, pose and fov known); ``target``: linear (H, W, C) image of the
+    film's size; ``init``: (focus_dist, defocus_angle) or None for the blind
+    search; ``spp``: samples per pixel of the final stage (default: the scene's
+    sampler, at least 64); ``solver``: one of :data:`SOLVERS`; ``mask``:
+    optional (H, W) boolean of pixels to use; ``seed``: base Monte Carlo seed
+    (runs are deterministic given it); ``edges``: passed to the Jacobian.
+    Raises ValueError on bad input before any rendering.
+    """
+    from .render import get_lens, sensor_of
+    if solver not in SOLVERS:
+        raise ValueError(f"solver: unknown value {solver!r}; expected one of {', '.join(SOLVERS)}")
+    sensor_of(scene)
+    warnings: list[str] = []
+    init = _check_init(init)
+    target, weight = _check_target(scene, target, mask, warnings)
+    if spp is None:
+        spp = max(64, int(sensor_of(scene).sampler().sample_count()))
+    if int(spp) < 2:
+        raise ValueError(f"spp must be >= 2 (the corrected loss uses two half-spp renders), got {spp!r}")
+    spp = int(spp)
+    f0, a0 = get_lens(scene)
+
+    run = _Run(progress)
+    from tqdm import tqdm
+    run.bar = tqdm(desc="fit", unit="it", disable=not progress, leave=False)
+    try:
+        integrator, integrator_note = choose_integrator(scene)
+        depths = scene_depths(scene)
+        if len(depths) < 16:
+            raise ValueError("scene: the camera sees (almost) no geometry: nothing carries blur")
+        z_lo, z_hi = float(np.percentile(depths, 2)), float(np.percentile(depths, 98))
+        coords = Coords(z_ref=math.sqrt(z_lo * z_hi))
+        full = Level(scene, target, weight, 1)
+        k = _coarse_factor(*target.shape[:2])
+        coarse = _level(scene, target, weight, k, blind_spp, integrator)
+
+        if init is None:
+            candidates = _blind_search(coarse, coords, (z_lo, z_hi), blind_spp, seed, run, integrator)
+        else:
+            candidates = [coords.to_internal(*init)]
+
+        # Stage A: each candidate at the coarse level, then at full resolution and low spp.
+        spp_a = max(4, spp // 4)
+        refined = []
+        for ci, z in enumerate(candidates):
+            ok_all, msg = True, ""
+            if coarse.factor > 1:
+                z, ok, msg = _stage(coarse, z, solver, blind_spp * 2, seed, 10 + ci, run, coords, integrator,
+                                    edges, max_steps, 1e-3, atol, f"coarse{ci}")
+            z, ok, msg = _stage(full, z, solver, spp_a, seed, 20 + ci, run, coords, integrator, edges,
+                                max_steps, rtol, atol, f"refine{ci}")
+            loss, terms = _corrected_loss(full, spp_a * 2, (_seeds(seed, 30), _seeds(seed, 31)),
+                                          coords.to_lens_np(z), integrator)
+            refined.append((loss, z, ok, msg, terms))
+        refined.sort(key=lambda r: r[0])
+        if len(refined) > 1:
+            d = refined[1][4] - refined[0][4]
+            se = math.sqrt(float(np.sum(_cluster_sums(d[..., None]) ** 2))) / full.n_used
+            gap = (refined[1][0] - refined[0][0]) / se if se > 0 else math.inf
+            l0, l1 = coords.to_lens_np(refined[0][1]), coords.to_lens_np(refined[1][1])
+            rel = abs(l0[0] - l1[0]) / l0[0] + abs(l0[1] - l1[1]) / l0[1]
+            if gap < 3 and rel > 0.02:
+                warnings.append(f"ambiguous: a second solution focus_dist={l1[0]:.4g}, defocus_angle={l1[1]:.4g} "
+                                f"fits within noise ({gap:.1f} standard errors worse); "
+                                f"the twin on the other side of a depth is not ruled out by this image")
+        z = refined[0][1]
+
+        # Stage B: the final spp with fresh seeds; least squares is polished by decorrelated Gauss-Newton.
+        z, ok, msg = _stage(full, z, solver, spp, seed, 40, run, coords, integrator, edges, max_steps, rtol, atol,
+                            "final")
+        if solver == "levenberg-marquardt" and ok:
+            z, ok, msg2 = _stage(full, z, "gauss-newton", spp, seed, 41, run, coords, integrator, edges, 10, rtol,
+                                 atol, "polish")
+            msg = f"{msg}; {msg2}"
+        lens = coords.to_lens_np(z)
+
+        # Uncertainty at the optimum, from independent samples.
+        from .render import jacobian, render
+        kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
+        if edges is not True:
+            kw["edges"] = edges
+        _, jac = jacobian(scene, seed=_seeds(seed, 50), **kw)
+        run.renders += 1
+        resid = render(scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
+                       integrator=integrator) - target
+        run.renders += 1
+        cov = covariance(jac.astype(np.float64), resid, weight)
+        se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
+        _identifiability(scene, lens, se, cov, depths, warnings)
+        converged = bool(ok and all(math.isfinite(x) for x in lens))
+        if not all(math.isfinite(x) for x in lens):
+            msg += "; non-finite estimate"
+        message = f"{msg}; rendered with {integrator_note}"
+    finally:
+        run.bar.close()
+        from .render import set_lens
+        set_lens(scene, focus_dist=f0, defocus_angle=a0)
+    return FitResult(focus_dist=lens[0], defocus_angle=lens[1], focus_dist_stderr=float(se[0]),
+                     defocus_angle_stderr=float(se[1]), converged=converged, message=message, warnings=warnings,
+                     history=run.history, renders=run.renders, wall_time_s=time.perf_counter() - run.t0)
+
+
+def _stage(level, z, solver, spp, seed, k, run, coords, integrator, edges, max_steps, rtol, atol, name):
+    """One solver run at one level and spp, with its own pair of seeds (common random numbers within).
+
+    Levenberg-Marquardt and the scalar minimisers see a consistent objective
+    (its exact derivative); Gauss-Newton uses the decorrelated Jacobian.
+    """
+    kind = "least_squares" if solver in ("levenberg-marquardt", "gauss-newton") else "scalar"
+    seeds = (_seeds(seed, 2 * k), _seeds(seed, 2 * k + 1))
+    run.stage, run.iteration = name, 0
+    fn = _objective(level, coords, kind, spp, seeds, run, integrator, edges, decorrelated=solver == "gauss-newton")
+    fn = fn if solver == "nelder-mead" else _scaled(fn, z, kind)
+    if solver == "nelder-mead":
+        fn = (lambda f: (lambda z, args: (f(z), None)))(fn)
+    return _solve(solver, fn, z, max_steps=max_steps, rtol=rtol, atol=atol, run=run, stage=name, coords=coords)
+
+
+def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=12, n_v=8):
+    """Grid over scaled inverse focus and log tan(angle/2) at the coarse level; the two best basins.
+
+    One render per grid point with common random numbers (plain L2: its noise
+    bias towards less blur is far smaller than the grid spacing; the
+    refinement stages remove it).
+    """
+    from .render import film_size, sensor_of
+    z_lo, z_hi = depth_range
+    s_grid = np.linspace(coords.z_ref / (30 * z_hi), coords.z_ref / (0.5 * z_lo), n_s)
+    h, w = film_size(level.scene)
+    x_fov = float(np.asarray(sensor_of(level.scene).x_fov).ravel()[0])
+    pix = 2 * math.tan(math.radians(x_fov) / 2) / (w * level.factor)  # full-resolution pixel
+    t_grid = np.geomspace(0.15 * pix, min(0.9, (w * level.factor / 3) * pix), n_v)
+    v_grid = np.log(t_grid)
+    from .render import render
+    blind_seed = _seeds(seed, 0)
+    L = np.empty((n_s, n_v))
+    run.stage = "blind"
+    for i, s in enumerate(s_grid):
+        for j, v in enumerate(v_grid):
+            f, a = coords.to_lens_np((s, v))
+            r = (render(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=blind_seed,
+                        integrator=integrator) - level.target) * level.weight
+            L[i, j] = float(np.sum(r * r) / level.n_used)
+            run.renders += 1
+            run.iteration = i * n_v + j
+            run.log("render", (f, a), L[i, j])
+    # local minima over the 8-neighbourhood, best first
+    mins = []
+    for i in range(n_s):
+        for j in range(n_v):
+            nb = L[max(0, i - 1): i + 2, max(0, j - 1): j + 2]
+            if L[i, j] <= nb.min():
+                mins.append((L[i, j], i, j))
+    mins.sort()
+    chosen = [mins[0]]
+    for m in mins[1:]:
+        if all(abs(m[1] - c[1]) >= 2 for c in chosen):
+            chosen.append(m)
+            break
+    return [np.array([s_grid[i], v_grid[j]]) for _, i, j in chosen]
+
+
+def _identifiability(scene, lens, se, cov, depths, warnings):
+    f, a = lens
+    blur = _max_blur_px(scene, lens, depths)
+    if blur < 0.5:
+        warnings.append(f"focus_dist: not identifiable: the estimated blur is at most {blur:.2g} px over the "
+                        "visible depths (a near-pinhole image); defocus_angle is only bounded above")
+    names = (("focus_dist", f, se[0]), ("defocus_angle", a, se[1]))
+    weak = [n for n, v, e in names if not (e < 0.1 * abs(v))]
+    for n, v, e in names:
+        if n in weak:
+            warnings.append(f"{n}: poorly determined by this image (stderr {e:.3g} is "
+                            f"{'inf' if not math.isfinite(e) else f'{100 * e / abs(v):.0f}%'} of the estimate)")
+    if np.all(np.isfinite(cov)) and se[0] > 0 and se[1] > 0:
+        corr = cov[0, 1] / (se[0] * se[1])
+        if abs(corr) > 0.98 and weak:
+            warnings.append(f"focus_dist and defocus_angle: correlation {corr:+.3f}: only the combination "
+                            "tan(defocus_angle/2)*|1 - focus_dist/z| (the blur at the visible depths) is determined")
