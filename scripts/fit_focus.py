@@ -30,9 +30,11 @@ def main(argv=None):
     ap.add_argument("--plot", default=None, help="write a figure here (PNG)")
     ap.add_argument("--no-edges", action="store_true", help="interior derivatives only (for comparison)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("-D", dest="defines", action="append", default=[], metavar="NAME=VALUE",
+                    help="set a $NAME parameter of the scene's XML (e.g. -D width=128), as Mitsuba's -D")
     args = ap.parse_args(argv)
 
-    from thinlens.cli import UsageError, parse_pair
+    from thinlens.cli import UsageError, parse_defines, parse_pair
     init = parse_pair(args.init, "--init") if args.init else None
     for opt in (args.json, args.plot):
         if opt and not Path(opt).parent.exists():
@@ -46,7 +48,7 @@ def main(argv=None):
     if args.spp is not None and args.spp < 2:
         raise UsageError(f"--spp must be >= 2, got {args.spp}")
     target = tl.read_image(args.target)
-    scene = tl.load_scene(args.scene)
+    scene = tl.load_scene(args.scene, **parse_defines(args.defines))
     kw = {} if not args.no_edges else {"edges": False}
     result = tl.fit(scene, target, init=init, spp=args.spp, solver=args.solver, seed=args.seed,
                     progress=not args.quiet, **kw)

@@ -22,9 +22,11 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--aperture", default="concentric", help="concentric or rejection")
     ap.add_argument("-o", "--output", required=True, help="OUT.exr or OUT.png")
+    ap.add_argument("-D", dest="defines", action="append", default=[], metavar="NAME=VALUE",
+                    help="set a $NAME parameter of the scene's XML (e.g. -D width=128), as Mitsuba's -D")
     args = ap.parse_args(argv)
 
-    from thinlens.cli import UsageError
+    from thinlens.cli import UsageError, parse_defines
     out = Path(args.output)
     if out.suffix.lower() not in (".exr", ".png"):
         raise UsageError(f"output {args.output!r}: expected a .exr or .png file name")
@@ -41,7 +43,7 @@ def main(argv=None):
         raise UsageError(f"--spp must be >= 1, got {args.spp}")
 
     scene = tl.load_scene(args.scene, focus_dist=args.focus_dist, defocus_angle=args.defocus_angle,
-                          aperture=args.aperture)
+                          aperture=args.aperture, **parse_defines(args.defines))
     spp = args.spp or tl.sensor_of(scene).sampler().sample_count()
     img = tl.render_progressive(scene, spp=spp, seed=args.seed)
     if out.suffix.lower() == ".exr":

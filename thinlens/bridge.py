@@ -25,6 +25,8 @@ image, which is what removes the noise bias of least-squares fits (see
 """
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -41,6 +43,9 @@ def lens_image(scene, *, spp=None, seed=0, jac_seed=None, integrator=None, edges
     Jacobian rendered with ``jac_seed`` (default: ``seed``). ``counter``, if
     given, is a callable invoked on the host as ``counter(kind, params, out)``
     with ``kind`` in {"render", "jacobian"} after each renderer call.
+    Parameters outside the valid range (focus_dist <= 0, angle outside
+    [0, 180), NaN) give NaN outputs rather than an exception, so that a solver
+    can back off.
     """
     from .render import film_size, jacobian, render
 
@@ -54,8 +59,13 @@ def lens_image(scene, *, spp=None, seed=0, jac_seed=None, integrator=None, edges
         p = np.asarray(p, dtype=np.float64)
         return float(p[0]), float(p[1])
 
+    def valid(f, a):
+        return math.isfinite(f) and f > 0 and math.isfinite(a) and 0 <= a < 180
+
     def host_render(p):
         f, a = _params(p)
+        if not valid(f, a):  # never raise inside a callback: a solver sees NaN and backs off
+            return np.full(img_struct.shape, np.nan, np.float32)
         out = render(scene, focus_dist=f, defocus_angle=a, spp=spp, seed=seed, integrator=integrator)
         if counter is not None:
             counter("render", (f, a), out)
@@ -63,6 +73,8 @@ def lens_image(scene, *, spp=None, seed=0, jac_seed=None, integrator=None, edges
 
     def host_jacobian(p):
         f, a = _params(p)
+        if not valid(f, a):
+            return np.full(img_struct.shape, np.nan, np.float32), np.full(jac_struct.shape, np.nan, np.float32)
         kw = dict(focus_dist=f, defocus_angle=a, spp=spp, seed=jac_seed, integrator=integrator)
         if edges is not True:
             kw["edges"] = edges

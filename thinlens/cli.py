@@ -29,3 +29,14 @@ def parse_pair(text: str, name: str) -> tuple[float, float]:
     except ValueError:
         raise UsageError(f"{name}: expected two numbers 'F,A', got {text!r}") from None
     return a, b
+
+
+def parse_defines(items) -> dict:
+    """``["width=128", ...]`` -> {"width": "128"} for the scene's $-parameters."""
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise UsageError(f"-D: expected NAME=VALUE, got {item!r}")
+        out[name.strip()] = value.strip()
+    return out

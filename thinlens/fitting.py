@@ -121,14 +121,21 @@ class Coords:
     def to_internal(self, focus_dist, defocus_angle):
         return np.array([self.z_ref / focus_dist, math.log(math.tan(math.radians(defocus_angle) / 2))])
 
+    #: Box kept by clamping: focus_dist within 1e-6..1e6 z_ref, defocus_angle within ~1e-7..179.8 deg.
+    S_MIN, S_MAX = 1e-6, 1e6
+    V_MIN, V_MAX = -22.0, 6.0
+
     def to_lens(self, z):
-        """JAX or numpy: internal (2,) -> [focus_dist, defocus_angle]."""
+        """JAX: internal (2,) -> [focus_dist, defocus_angle] (clamped into the valid box)."""
         import jax.numpy as jnp
-        s = jnp.maximum(z[0], 1e-12)
-        return jnp.stack([self.z_ref / s, jnp.degrees(2.0 * jnp.arctan(jnp.exp(z[1])))])
+        s = jnp.clip(z[0], self.S_MIN, self.S_MAX)
+        v = jnp.clip(z[1], self.V_MIN, self.V_MAX)
+        return jnp.stack([self.z_ref / s, jnp.degrees(2.0 * jnp.arctan(jnp.exp(v)))])
 
     def to_lens_np(self, z):
-        return float(self.z_ref / max(float(z[0]), 1e-12)), math.degrees(2 * math.atan(math.exp(float(z[1]))))
+        s = min(max(float(z[0]), self.S_MIN), self.S_MAX)
+        v = min(max(float(z[1]), self.V_MIN), self.V_MAX)
+        return float(self.z_ref / s), math.degrees(2 * math.atan(math.exp(v)))
 
 
 # --------------------------------------------------------------------------
@@ -296,7 +303,10 @@ def _optimistix_solver(name, rtol, atol):
     if name == "levenberg-marquardt":
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     if name == "gauss-newton":
-        return optx.GaussNewton(rtol=rtol, atol=atol)
+        # A truncated-SVD least-squares solve: no step along directions the image does not
+        # determine (a single plane, a near-pinhole), where plain Gauss-Newton jumps off.
+        import lineax as lx
+        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lx.SVD(rcond=1e-3))
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     if name == "nelder-mead":
@@ -305,13 +315,14 @@ def _optimistix_solver(name, rtol, atol):
 
 
 def _objective(level: Level, coords: Coords, kind: str, spp: int, seeds, run: _Run, integrator, edges,
-               decorrelated: bool):
+               decorrelated: bool, corrected: bool = True):
     """The function optimistix sees, for ``kind`` in {"least_squares", "scalar"}.
 
     Least squares: residual (I_a - T) with the Jacobian from seed b when
     ``decorrelated`` (else from seed a: the exact derivative of the CRN
     objective). Scalar: mean((I_a - T)(I_b - T)) from two half-spp renders,
-    each differentiated consistently.
+    each differentiated consistently (``corrected``), else the plain
+    mean((I_a - T)^2) of one render.
     """
     import jax
     import jax.numpy as jnp
@@ -326,6 +337,14 @@ def _objective(level: Level, coords: Coords, kind: str, spp: int, seeds, run: _R
         def resid(z):
             return (img(coords.to_lens(z)).astype(jnp.float64) - tgt) * wt * norm
         return resid
+    if not corrected:
+        img = lens_image(level.scene, spp=spp, seed=seeds[0], integrator=integrator, edges=edges,
+                         counter=run.counter(level))
+
+        def plain(z):
+            r = (img(coords.to_lens(z)).astype(jnp.float64) - tgt) * wt
+            return jnp.sum(r * r) * norm * norm
+        return plain
     half = max(1, spp // 2)
     ia = lens_image(level.scene, spp=half, seed=seeds[0], integrator=integrator, edges=edges, counter=run.counter(level))
     ib = lens_image(level.scene, spp=half, seed=seeds[1], integrator=integrator, edges=edges, counter=run.counter(level))
@@ -380,7 +399,7 @@ def _solve(name, fn, z0, *, max_steps, rtol, atol, run: _Run, stage: str, coords
         y_prev = np.asarray(y)
         y, state, _ = step(y, state)
         if not bool(jnp.all(jnp.isfinite(y))):
-            return np.asarray(y), False, f"{stage}: {name} produced a non-finite iterate"
+            return y_prev, False, f"{stage}: {name} produced a non-finite iterate (kept the last finite one)"
         run.step_done(coords.to_lens_np(np.asarray(y)))
         done, result = terminate(y, state)
         # optimistix's own test compares residuals pixel by pixel, which float32 renders
@@ -499,7 +518,7 @@ def _max_blur_px(scene, lens, depths) -> float:
 
 
 def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mask=None, seed=0, progress=True,
-        edges=True, max_steps=40, rtol=1e-4, atol=1e-7, blind_spp=8) -> FitResult:
+        edges=True, unbiased=True, max_steps=40, rtol=1e-4, atol=1e-7, blind_spp=8) -> FitResult:
     """Recover (focus_dist, defocus_angle) of the scene's camera from ``target``.
 
     ``scene``: a scene from :func:`thinlens.load_scene` (geometry, materials,
@@ -508,8 +527,10 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
     search; ``spp``: samples per pixel of the final stage (default: the scene's
     sampler, at least 64); ``solver``: one of :data:`SOLVERS`; ``mask``:
     optional (H, W) boolean of pixels to use; ``seed``: base Monte Carlo seed
-    (runs are deterministic given it); ``edges``: passed to the Jacobian.
-    Raises ValueError on bad input before any rendering.
+    (runs are deterministic given it); ``edges``: passed to the Jacobian;
+    ``unbiased=False`` turns the noise-bias corrections off (plain L2 with
+    the exact derivative of the noisy render, no decorrelated polish), for
+    comparison only. Raises ValueError on bad input before any rendering.
     """
     from .render import get_lens, sensor_of
     if solver not in SOLVERS:
@@ -553,7 +574,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
                 z, ok, msg = _stage(coarse, z, solver, blind_spp * 2, seed, 10 + ci, run, coords, integrator,
                                     edges, max_steps, 1e-3, atol, f"coarse{ci}")
             z, ok, msg = _stage(full, z, solver, spp_a, seed, 20 + ci, run, coords, integrator, edges,
-                                max_steps, rtol, atol, f"refine{ci}")
+                                max_steps, rtol, atol, f"refine{ci}", unbiased=unbiased)
             loss, terms = _corrected_loss(full, spp_a * 2, (_seeds(seed, 30), _seeds(seed, 31)),
                                           coords.to_lens_np(z), integrator)
             refined.append((loss, z, ok, msg, terms))
@@ -572,15 +593,20 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
 
         # Stage B: the final spp with fresh seeds; least squares is polished by decorrelated Gauss-Newton.
         z, ok, msg = _stage(full, z, solver, spp, seed, 40, run, coords, integrator, edges, max_steps, rtol, atol,
-                            "final")
-        if solver == "levenberg-marquardt" and ok:
-            z, ok, msg2 = _stage(full, z, "gauss-newton", spp, seed, 41, run, coords, integrator, edges, 10, rtol,
-                                 atol, "polish")
-            msg = f"{msg}; {msg2}"
+                            "final", unbiased=unbiased)
+        if solver == "levenberg-marquardt" and ok and unbiased:
+            zp, okp, msg2 = _stage(full, z, "gauss-newton", spp, seed, 41, run, coords, integrator, edges, 10,
+                                   rtol, atol, "polish")
+            if okp:
+                z, msg = zp, f"{msg}; {msg2}"
+            else:  # undamped Gauss-Newton can run off along a direction the image does not fix
+                msg = f"{msg}; {msg2}; kept the Levenberg-Marquardt estimate"
         lens = coords.to_lens_np(z)
 
         # Uncertainty at the optimum, from independent samples.
         from .render import jacobian, render
+        if not all(math.isfinite(x) for x in lens):
+            raise FloatingPointError("fit: the solver produced a non-finite estimate")
         kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
         if edges is not True:
             kw["edges"] = edges
@@ -605,7 +631,8 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
                      history=run.history, renders=run.renders, wall_time_s=time.perf_counter() - run.t0)
 
 
-def _stage(level, z, solver, spp, seed, k, run, coords, integrator, edges, max_steps, rtol, atol, name):
+def _stage(level, z, solver, spp, seed, k, run, coords, integrator, edges, max_steps, rtol, atol, name,
+           unbiased=True):
     """One solver run at one level and spp, with its own pair of seeds (common random numbers within).
 
     Levenberg-Marquardt and the scalar minimisers see a consistent objective
@@ -614,7 +641,8 @@ def _stage(level, z, solver, spp, seed, k, run, coords, integrator, edges, max_s
     kind = "least_squares" if solver in ("levenberg-marquardt", "gauss-newton") else "scalar"
     seeds = (_seeds(seed, 2 * k), _seeds(seed, 2 * k + 1))
     run.stage, run.iteration = name, 0
-    fn = _objective(level, coords, kind, spp, seeds, run, integrator, edges, decorrelated=solver == "gauss-newton")
+    fn = _objective(level, coords, kind, spp, seeds, run, integrator, edges,
+                    decorrelated=unbiased and solver == "gauss-newton", corrected=unbiased)
     fn = fn if solver == "nelder-mead" else _scaled(fn, z, kind)
     if solver == "nelder-mead":
         fn = (lambda f: (lambda z, args: (f(z), None)))(fn)

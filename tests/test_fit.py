@@ -1,0 +1,104 @@
+"""fit(): accuracy on Mitsuba-rendered targets, identifiability warnings, bad input."""
+import math
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import thinlens as tl
+from thinlens.scenes import builtin_twin, example_path
+
+
+def builtin_target(scene, focus_dist, defocus_angle, spp=2048, seed=4242):
+    """A target from Mitsuba's built-in thinlens (a stand-in for a photo)."""
+    tl.set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
+    img = np.array(mi.render(builtin_twin(scene), spp=spp, seed=seed), dtype=np.float32)
+    tl.set_lens(scene, focus_dist=10.0, defocus_angle=0.0)  # the fit must not see the truth
+    return img
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("truth", [(3.5, 2.5), (6.0, 1.5), (2.2, 4.0)])
+def test_blind_fit_recovers_lens_on_texture_only_example(truth):
+    """Acceptance: blind fits of thinlens targets (2048 spp) within 0.5% on both parameters.
+
+    At 128x96 and 256 spp the fit's stderr is about 0.1-0.2% (printed by the
+    fit); 0.5% is then > 2.5 standard errors, and the stderr itself is checked
+    to be the right size against the error (a 4-sigma miss fails).
+    """
+    scene = tl.load_scene(example_path("tilted_plane"), width=128, height=96, spp=256)
+    target = builtin_target(scene, *truth)
+    r = tl.fit(scene, target, spp=256, progress=False)
+    err = (r.focus_dist / truth[0] - 1, r.defocus_angle / truth[1] - 1)
+    assert r.converged, r.message
+    assert abs(err[0]) < 0.005 and abs(err[1]) < 0.005, (err, r.summary())
+    assert abs(r.focus_dist - truth[0]) < 4 * r.focus_dist_stderr
+    assert abs(r.defocus_angle - truth[1]) < 4 * r.defocus_angle_stderr
+
+
+def test_near_pinhole_target_warns_and_reports_large_stderr(example):
+    scene = example("tilted_plane", width=48, height=32, spp=32)
+    target = builtin_target(scene, 4.0, 0.01, spp=256)  # blur << 1 px
+    r = tl.fit(scene, target, init=(4.0, 0.5), spp=32, progress=False)
+    assert any(w.startswith("focus_dist") for w in r.warnings), r.warnings
+    assert not (r.focus_dist_stderr < 0.1 * r.focus_dist)
+
+
+def test_single_plane_target_warns_about_the_combination(example):
+    scene = example("single_plane", width=48, height=32, spp=32)
+    target = builtin_target(scene, 3.0, 3.0, spp=512)
+    r = tl.fit(scene, target, init=(3.3, 2.7), spp=32, progress=False)
+    text = " ".join(r.warnings)
+    assert "focus_dist" in text and "combination" in text, r.warnings
+    assert not (r.focus_dist_stderr < 0.1 * r.focus_dist)
+    # what is determined, is: the blur tan(a/2)|1 - f/z| at the plane's depth z = 5
+    blur = lambda f, a: math.tan(math.radians(a) / 2) * abs(1 - f / 5.0)  # noqa: E731
+    assert abs(blur(r.focus_dist, r.defocus_angle) / blur(3.0, 3.0) - 1) < 0.05
+
+
+@pytest.fixture(scope="module")
+def small():
+    return tl.load_scene(example_path("tilted_plane"), width=32, height=24, spp=8)
+
+
+def test_target_size_mismatch_names_both_sizes(small):
+    with pytest.raises(ValueError, match=r"40x24.*32x24"):
+        tl.fit(small, np.ones((24, 40, 3)), progress=False)
+
+
+def test_constant_target_is_refused(small):
+    with pytest.raises(ValueError, match="constant"):
+        tl.fit(small, np.full((24, 32, 3), 0.3), progress=False)
+
+
+@pytest.mark.parametrize("init, word", [((0.0, 1.0), "focus_dist"), ((3.0, 180.0), "defocus_angle"),
+                                        ((3.0, 0.0), "defocus_angle"), ((math.nan, 1.0), "focus_dist"),
+                                        (("a", 1.0), "init")])
+def test_bad_init_is_refused(small, init, word):
+    with pytest.raises(ValueError, match=word):
+        tl.fit(small, np.random.default_rng(0).random((24, 32, 3)), init=init, progress=False)
+
+
+def test_unknown_solver_is_refused(small):
+    with pytest.raises(ValueError, match="solver"):
+        tl.fit(small, np.random.default_rng(0).random((24, 32, 3)), solver="adam", progress=False)
+
+
+def test_nan_pixels_are_masked_with_a_warning(small):
+    target = builtin_target(small, 4.0, 3.0, spp=256)
+    target[3:6, 4:9] = np.nan
+    r = tl.fit(small, target, init=(4.2, 2.8), spp=8, progress=False, max_steps=5)
+    assert any("NaN" in w for w in r.warnings)
+    assert math.isfinite(r.focus_dist) and math.isfinite(r.defocus_angle)
+
+
+def test_result_fields_and_history(small, tmp_path):
+    import json
+    target = builtin_target(small, 4.0, 3.0, spp=256)
+    r = tl.fit(small, target, init=(4.2, 2.8), spp=8, progress=False, max_steps=5)
+    r.to_json(tmp_path / "r.json")
+    d = json.loads((tmp_path / "r.json").read_text())
+    assert list(d) == ["focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "converged",
+                       "message", "warnings", "history", "renders", "wall_time_s"]
+    assert d["renders"] == r.renders > 0 and d["history"][-1]["renders"] <= r.renders
+    assert {"stage", "iteration", "kind", "params", "loss", "renders", "wall_time"} <= set(d["history"][0])
