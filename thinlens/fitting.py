@@ -481,6 +481,28 @@ def _corrected_loss(level, spp, seeds, lens, integrator):
     return float(terms.sum() / level.n_used), terms
 
 
+def _rank(level, zs, spp, seed, k, coords, integrator, run, keep_within):
+    """Candidates sorted by the noise-corrected loss (common seeds): [(loss, z, per-pixel terms)].
+
+    Keeps the best and those within ``keep_within`` standard errors of it.
+    """
+    seeds = (_seeds(seed, 2 * k), _seeds(seed, 2 * k + 1))
+    out = []
+    for z in zs:
+        loss, terms = _corrected_loss(level, spp, seeds, coords.to_lens_np(z), integrator)
+        run.renders += 2
+        out.append((loss, z, terms))
+    out.sort(key=lambda r: r[0])
+    best = out[0]
+    kept = [best]
+    for r in out[1:]:
+        d = r[2] - best[2]
+        se = math.sqrt(float(np.sum(_cluster_sums(d[..., None]) ** 2))) / level.n_used
+        if se == 0 or (r[0] - best[0]) / se < keep_within:
+            kept.append(r)
+    return kept
+
+
 def _cluster_sums(x: np.ndarray, k: int = CLUSTER) -> np.ndarray:
     """Sum an (H, W, ...) array over k x k pixel blocks (edge blocks partial)."""
     h, w = x.shape[:2]
@@ -565,42 +587,47 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         else:
             candidates = [coords.to_internal(*init)]
 
-        # Stage A: each candidate at the coarse level, then at full resolution and low spp.
+        # Stage A: each candidate refined at the coarse level; candidates that the coarse level
+        # already tells apart (3 standard errors) are dropped before any full-resolution work.
         spp_a = max(4, spp // 4)
-        refined = []
+        if coarse.factor > 1:
+            zs = []
+            for ci, z in enumerate(candidates):
+                z, _, _ = _stage(coarse, z, solver, blind_spp * 2, seed, 10 + ci, run, coords, integrator, edges,
+                                 max_steps, 1e-3, atol, f"coarse{ci}", unbiased=unbiased)
+                zs.append(z)
+            candidates = [c[1] for c in _rank(coarse, zs, blind_spp * 8, seed, 15, coords, integrator, run,
+                                              keep_within=3.0)]
+        # Stage B: the surviving candidates at full resolution and spp/4; the better is kept.
+        zs = []
         for ci, z in enumerate(candidates):
-            ok_all, msg = True, ""
-            if coarse.factor > 1:
-                z, ok, msg = _stage(coarse, z, solver, blind_spp * 2, seed, 10 + ci, run, coords, integrator,
-                                    edges, max_steps, 1e-3, atol, f"coarse{ci}")
             z, ok, msg = _stage(full, z, solver, spp_a, seed, 20 + ci, run, coords, integrator, edges,
                                 max_steps, rtol, atol, f"refine{ci}", unbiased=unbiased)
-            loss, terms = _corrected_loss(full, spp_a * 2, (_seeds(seed, 30), _seeds(seed, 31)),
-                                          coords.to_lens_np(z), integrator)
-            refined.append((loss, z, ok, msg, terms))
-        refined.sort(key=lambda r: r[0])
-        if len(refined) > 1:
-            d = refined[1][4] - refined[0][4]
+            zs.append(z)
+        ranked = _rank(full, zs, spp_a * 2, seed, 30, coords, integrator, run, keep_within=math.inf)
+        if len(ranked) > 1:
+            (l0, z0_, t0_), (l1, z1_, t1_) = ranked[0], ranked[1]
+            d = t1_ - t0_
             se = math.sqrt(float(np.sum(_cluster_sums(d[..., None]) ** 2))) / full.n_used
-            gap = (refined[1][0] - refined[0][0]) / se if se > 0 else math.inf
-            l0, l1 = coords.to_lens_np(refined[0][1]), coords.to_lens_np(refined[1][1])
-            rel = abs(l0[0] - l1[0]) / l0[0] + abs(l0[1] - l1[1]) / l0[1]
+            gap = (l1 - l0) / se if se > 0 else math.inf
+            a0_, a1_ = coords.to_lens_np(z0_), coords.to_lens_np(z1_)
+            rel = abs(a0_[0] - a1_[0]) / a0_[0] + abs(a0_[1] - a1_[1]) / a0_[1]
             if gap < 3 and rel > 0.02:
-                warnings.append(f"ambiguous: a second solution focus_dist={l1[0]:.4g}, defocus_angle={l1[1]:.4g} "
+                warnings.append(f"ambiguous: a second solution focus_dist={a1_[0]:.4g}, defocus_angle={a1_[1]:.4g} "
                                 f"fits within noise ({gap:.1f} standard errors worse); "
                                 f"the twin on the other side of a depth is not ruled out by this image")
-        z = refined[0][1]
+        z = ranked[0][1]
 
-        # Stage B: the final spp with fresh seeds; least squares is polished by decorrelated Gauss-Newton.
-        z, ok, msg = _stage(full, z, solver, spp, seed, 40, run, coords, integrator, edges, max_steps, rtol, atol,
-                            "final", unbiased=unbiased)
-        if solver == "levenberg-marquardt" and ok and unbiased:
-            zp, okp, msg2 = _stage(full, z, "gauss-newton", spp, seed, 41, run, coords, integrator, edges, 10,
-                                   rtol, atol, "polish")
-            if okp:
-                z, msg = zp, f"{msg}; {msg2}"
-            else:  # undamped Gauss-Newton can run off along a direction the image does not fix
-                msg = f"{msg}; {msg2}; kept the Levenberg-Marquardt estimate"
+        # Stage C: the final spp with fresh seeds. Least squares ends with decorrelated
+        # Gauss-Newton (unbiased fixed point); the scalar minimisers with the corrected loss.
+        final_solver = "gauss-newton" if (solver in ("levenberg-marquardt", "gauss-newton") and unbiased) else solver
+        zf, ok, msg = _stage(full, z, final_solver, spp, seed, 40, run, coords, integrator, edges, max_steps, rtol,
+                             atol, "final", unbiased=unbiased)
+        if not ok and final_solver != solver:  # undamped Gauss-Newton ran off: fall back to the damped solver
+            zf, ok, msg2 = _stage(full, z, solver, spp, seed, 41, run, coords, integrator, edges, max_steps, rtol,
+                                  atol, "final-damped", unbiased=unbiased)
+            msg = f"{msg}; {msg2}"
+        z = zf
         lens = coords.to_lens_np(z)
 
         # Uncertainty at the optimum, from independent samples.
