@@ -1,0 +1,116 @@
+#!/usr/bin/env python3
+"""Fit cost in render-equivalents, against Mitsuba-style Adam and Nelder–Mead, measured in one run.
+
+For each example scene and truth, with a target from Mitsuba's built-in
+thinlens at --target-spp:
+
+- one primal render at the final settings (size, --spp) is timed (median of 5):
+  the unit, a *render-equivalent*;
+- thinlens's default fit (blind start, Levenberg–Marquardt + decorrelated
+  Gauss–Newton) is timed: fit time / render time (goal <= 25);
+- from one common start (--init-offset off the truth), thinlens (LM), Adam
+  (``thinlens.baselines.adam_fit``: mi.ad.Adam on the same Jacobians) and
+  Nelder–Mead (optimistix, noise-corrected loss) each run; the time at which
+  each method's current estimate first stays within the final error of
+  thinlens's run (or 0.5%, the larger) is converted to render-equivalents.
+  Goal: >= 5x fewer than either baseline.
+
+    python scripts/bench_fit.py [--scenes tilted_plane] [--width 128 --height 96] [--spp 64]
+"""
+import argparse
+import statistics
+import sys
+import time
+
+
+def _err(params, truth):
+    return max(abs(params[0] / truth[0] - 1), abs(params[1] / truth[1] - 1))
+
+
+def time_to_error(history, truth, tol, t_end):
+    """Wall time after which the method's running estimate stays within ``tol`` (None: never)."""
+    reached = None
+    for e in history:
+        if e.get("kind") == "corrected" or e.get("stage") == "blind":
+            continue
+        if _err(e["params"], truth) <= tol:
+            reached = e["wall_time"] if reached is None else reached
+        else:
+            reached = None
+    return reached
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", nargs="*", default=["tilted_plane"])
+    ap.add_argument("--truth", default="3.5,2.5")
+    ap.add_argument("--width", type=int, default=128)
+    ap.add_argument("--height", type=int, default=96)
+    ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("--target-spp", type=int, default=2048)
+    ap.add_argument("--init-offset", type=float, default=0.15, help="relative offset of the common start")
+    ap.add_argument("--adam-iters", type=int, default=150)
+    args = ap.parse_args(argv)
+
+    import mitsuba as mi
+    import numpy as np
+
+    import thinlens as tl
+    from thinlens.baselines import adam_fit
+    from thinlens.cli import parse_pair
+    from thinlens.scenes import builtin_twin, example_path
+
+    truth = parse_pair(args.truth, "--truth")
+    init = (truth[0] * (1 + args.init_offset), truth[1] * (1 - args.init_offset))
+    rows = []
+    for name in args.scenes:
+        scene = tl.load_scene(example_path(name), width=args.width, height=args.height, spp=args.spp)
+        tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
+        target = np.array(mi.render(builtin_twin(scene), spp=args.target_spp, seed=31337), dtype=np.float32)
+        ts = []
+        for k in range(6):
+            t = time.perf_counter()
+            tl.render(scene, focus_dist=truth[0] * (1 + 0.01 * k), defocus_angle=truth[1], spp=args.spp, seed=k)
+            ts.append(time.perf_counter() - t)
+        t_render = statistics.median(ts[1:])
+        print(f"{name} {args.width}x{args.height} at {args.spp} spp: one render {t_render:.3f} s", flush=True)
+
+        blind = tl.fit(scene, target, spp=args.spp, progress=False)
+        print(f"  blind thinlens fit: {blind.wall_time_s:.1f} s = {blind.wall_time_s / t_render:.0f} "
+              f"render-equivalents, error {100 * _err((blind.focus_dist, blind.defocus_angle), truth):.2f}%",
+              flush=True)
+        runs = {
+            "thinlens (LM)": tl.fit(scene, target, init=init, spp=args.spp, progress=False),
+            "adam": adam_fit(scene, target, init=init, spp=args.spp, max_iters=args.adam_iters),
+            "nelder-mead": tl.fit(scene, target, init=init, spp=args.spp, solver="nelder-mead", progress=False),
+        }
+        final = _err((runs["thinlens (LM)"].focus_dist, runs["thinlens (LM)"].defocus_angle), truth)
+        tol = max(final, 0.005)
+        reach = {}
+        for method, r in runs.items():
+            t = time_to_error(r.history, truth, tol, r.wall_time_s)
+            reach[method] = t
+            err = _err((r.focus_dist, r.defocus_angle), truth)
+            print(f"  {method:14s} final error {100 * err:.2f}%, {r.wall_time_s:.1f} s, "
+                  f"reaches {100 * tol:.2f}% at {'never' if t is None else f'{t:.1f} s = {t / t_render:.0f} RE'}",
+                  flush=True)
+        rows.append((name, t_render, blind, reach, tol))
+
+    print()
+    print("| scene | blind fit (render-equivalents) | error | to reach tol: thinlens | Adam | Nelder–Mead "
+          "| Adam / thinlens | NM / thinlens |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, t_render, blind, reach, tol in rows:
+        re = {k: (None if v is None else v / t_render) for k, v in reach.items()}
+        fmt = lambda x: "never" if x is None else f"{x:.0f}"  # noqa: E731
+        ratio = lambda k: ("inf" if re[k] is None else f"{re[k] / re['thinlens (LM)']:.1f}")  # noqa: E731
+        print(f"| {name} | {blind.wall_time_s / t_render:.0f} | "
+              f"{100 * _err((blind.focus_dist, blind.defocus_angle), truth):.2f}% | "
+              f"{fmt(re['thinlens (LM)'])} (tol {100 * tol:.2f}%) | {fmt(re['adam'])} | {fmt(re['nelder-mead'])} | "
+              f"{ratio('adam')} | {ratio('nelder-mead')} |")
+    return 0
+
+
+if __name__ == "__main__":
+    from thinlens.cli import run
+    sys.exit(run(main))
