@@ -8,6 +8,7 @@ import pytest
 from conftest import H, W, rmse
 
 import thinlens as tl
+import thinlens.scenes
 from thinlens.scenes import example_path, with_sensor
 
 LENS = dict(focus_dist=4.0, defocus_angle=3.0)
@@ -133,3 +134,21 @@ def test_ray_differentials_point_one_pixel_over():
     assert ray.has_differentials
     assert np.abs(np.array(ray.d_x) - np.array(rx.d)).max() < 1e-5
     assert np.abs(np.array(ray.d_y) - np.array(ry.d)).max() < 1e-5
+
+
+def test_light_tracing_through_sample_direction(example):
+    """ptracer connects light paths to the camera through sample_direction: its image must agree
+    with direct's. Pinhole: identical to Mitsuba's perspective under ptracer; thin lens: equal
+    means within 4 standard errors (per-pixel differences are independent with a box filter)."""
+    s = example("tilted_plane", width=32, height=24, spp=64)
+    pt = mi.load_dict({"type": "ptracer", "max_depth": 2})
+    tl.set_lens(s, focus_dist=4.0, defocus_angle=0.0)
+    persp = tl.scenes.builtin_twin(s, "perspective")
+    # (equal up to the order of ptracer's atomic float additions)
+    assert np.allclose(tl.render(s, spp=256, integrator=pt), np.array(mi.render(persp, spp=256, integrator=pt)),
+                       rtol=1e-4, atol=1e-6)
+    for angle in (2.0, 10.0):
+        ref = tl.render(s, focus_dist=4.0, defocus_angle=angle, spp=512).astype(np.float64)
+        got = tl.render(s, focus_dist=4.0, defocus_angle=angle, spp=2048, integrator=pt).astype(np.float64)
+        d = (got - ref).mean(-1).ravel()
+        assert abs(d.mean()) < 4 * d.std(ddof=1) / math.sqrt(d.size), (angle, d.mean(), d.std())
