@@ -512,11 +512,24 @@ def _cluster_sums(x: np.ndarray, k: int = CLUSTER) -> np.ndarray:
     return pad.reshape(hp // k, k, wp // k, k, *x.shape[2:]).sum(axis=(1, 3)).reshape(-1, *x.shape[2:])
 
 
-def covariance(jac: np.ndarray, resid: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """Cluster-robust sandwich covariance of (focus_dist, defocus_angle) from J (H,W,C,2) and r (H,W,C)."""
+def covariance(jac: np.ndarray, resid: np.ndarray, weight: np.ndarray, jac2: np.ndarray | None = None) -> np.ndarray:
+    """Cluster-robust sandwich covariance of (focus_dist, defocus_angle) from J (H,W,C,2) and r (H,W,C).
+
+    The estimating equation is J_b^T r_a = 0 with a Monte Carlo Jacobian J_b:
+    the "meat" sum_c (J_c^T r_c)(J_c^T r_c)^T with that noisy J carries the
+    Jacobian's own noise times the residual's; the "bread" must be the
+    expected J^T J, which ``jac2`` (an independent Jacobian) gives without the
+    upward bias of J^T J (E[J^T J] = J̄^T J̄ + Var J, which would shrink the
+    covariance).
+    """
     J = jac * weight[..., None]
     r = resid * weight
-    A = np.einsum("hwck,hwcl->kl", J, J)
+    if jac2 is None:
+        A = np.einsum("hwck,hwcl->kl", J, J)
+    else:
+        J2 = jac2 * weight[..., None]
+        A = np.einsum("hwck,hwcl->kl", J, J2)
+        A = 0.5 * (A + A.T)
     g = _cluster_sums(np.einsum("hwck,hwc->hwk", J, r))
     B = g.T @ g
     with np.errstate(all="ignore"):
@@ -638,11 +651,11 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         if edges is not True:
             kw["edges"] = edges
         _, jac = jacobian(scene, seed=_seeds(seed, 50), **kw)
-        run.renders += 1
+        _, jac2 = jacobian(scene, seed=_seeds(seed, 52), **kw)
         resid = render(scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
                        integrator=integrator) - target
-        run.renders += 1
-        cov = covariance(jac.astype(np.float64), resid, weight)
+        run.renders += 3
+        cov = covariance(jac.astype(np.float64), resid, weight, jac2.astype(np.float64))
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
         _identifiability(scene, lens, se, cov, depths, warnings)
         converged = bool(ok and all(math.isfinite(x) for x in lens))
