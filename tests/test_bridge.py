@@ -63,7 +63,7 @@ def test_decorrelated_jacobian_seed(setup):
     s, _, img, J = setup
     g = lens_image(s, seed=3, jac_seed=4)
     y, dy = jax.jvp(g, (jnp.array(P),), (jnp.array([1.0, 0.0]),))
-    assert np.array_equal(np.asarray(y), img)  # primal from seed 3
+    assert np.allclose(np.asarray(y), img, atol=1e-6)  # primal from seed 3 (jacobian sums in another order)
     _, J4 = tl.jacobian(s, focus_dist=P[0], defocus_angle=P[1], seed=4)
     assert np.allclose(dy, J4[..., 0], atol=1e-6) and not np.allclose(dy, J[..., 0])
 
