@@ -657,7 +657,8 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         run.renders += 3
         cov = covariance(jac.astype(np.float64), resid, weight, jac2.astype(np.float64))
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
-        _identifiability(scene, lens, se, cov, depths, warnings)
+        gram = np.einsum("hwck,hwcl->kl", jac * weight[..., None], jac2 * weight[..., None])
+        _identifiability(scene, lens, se, cov, 0.5 * (gram + gram.T), depths, warnings)
         converged = bool(ok and all(math.isfinite(x) for x in lens))
         if not all(math.isfinite(x) for x in lens):
             msg += "; non-finite estimate"
@@ -733,7 +734,8 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=12
     return [np.array([s_grid[i], v_grid[j]]) for _, i, j in chosen]
 
 
-def _identifiability(scene, lens, se, cov, depths, warnings):
+def _identifiability(scene, lens, se, cov, gram, depths, warnings):
+    """Warnings for what the image does not determine; ``gram`` = J^T J (two independent Jacobians)."""
     f, a = lens
     blur = _max_blur_px(scene, lens, depths)
     if blur < 0.5:
@@ -745,8 +747,16 @@ def _identifiability(scene, lens, se, cov, depths, warnings):
         if n in weak:
             warnings.append(f"{n}: poorly determined by this image (stderr {e:.3g} is "
                             f"{'inf' if not math.isfinite(e) else f'{100 * e / abs(v):.0f}%'} of the estimate)")
+    if not weak:
+        return
+    # How parallel the two derivative images are: |cos| near 1 means the image only fixes one combination
+    # (from the covariance when it is finite, else from J^T J itself).
     if np.all(np.isfinite(cov)) and se[0] > 0 and se[1] > 0:
-        corr = cov[0, 1] / (se[0] * se[1])
-        if abs(corr) > 0.98 and weak:
-            warnings.append(f"focus_dist and defocus_angle: correlation {corr:+.3f}: only the combination "
-                            "tan(defocus_angle/2)*|1 - focus_dist/z| (the blur at the visible depths) is determined")
+        corr = -cov[0, 1] / (se[0] * se[1])
+    else:
+        d = math.sqrt(abs(gram[0, 0] * gram[1, 1]))
+        corr = gram[0, 1] / d if d > 0 and math.isfinite(d) else 1.0
+    if abs(corr) > 0.98 or not np.all(np.isfinite(cov)):
+        warnings.append(f"focus_dist and defocus_angle: derivative images {abs(corr):.3f} parallel: only the "
+                        "combination tan(defocus_angle/2)*|1 - focus_dist/z| (the blur at the visible depths) "
+                        "is determined")

@@ -205,14 +205,28 @@ def render(scene, *, focus_dist=None, defocus_angle=None, spp=None, seed=0, inte
     return out
 
 
-def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None):
+def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None, edges: bool = True):
     """Image and its lens Jacobian by Dr.Jit forward-mode AD.
 
     Returns ``(image, jac)``: image (H, W, C) float32, jac (H, W, C, 2) with
     ∂image/∂focus_dist (per world unit) and ∂image/∂defocus_angle (per degree).
-    This is the interior term (how each ray's hit point moves); it needs an AD
+
+    Two terms. The interior term (how each ray's hit point moves, film and lens
+    samples held fixed) comes from Dr.Jit's forward-mode AD; it needs an AD
     variant and an integrator that carries camera derivatives (``direct``,
-    ``path``: Mitsuba's PRB integrators detach the primary ray).
+    ``path``: Mitsuba's PRB integrators detach the primary ray). With
+    ``edges=True`` (default) the boundary term of primary visibility -- occlusion
+    edges and creases moving across the pixels as the lens changes -- is added,
+    estimated by :func:`thinlens.edges.boundary_jacobian` with
+    ``edges.EDGE_SPP_RATIO * spp`` edge samples per pixel (at least
+    ``edges.MIN_EDGE_SPP``) and the same integrator for the radiance either side
+    of an edge (see docs/edges.md). ``edges=False`` gives the interior term only,
+    which is biased wherever silhouettes are visible.
+
+    With a box pixel filter (as the examples) the interior term is computed per
+    sample and averaged per pixel, radiance and both tangents in one kernel; the
+    image is render()'s for the same seed up to float summation order. Other
+    films go through ``integrator.render`` (slower: one kernel per tangent).
     """
     if not backend.is_ad_variant():
         raise ValueError(f"jacobian needs an AD variant (llvm_ad_rgb, cuda_ad_rgb), not {mi.variant()!r}")
@@ -225,22 +239,73 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     f, a = p["focus_dist"], p["defocus_angle"]
     dr.enable_grad(f, a)
     p.update()
+    film = s.film()
+    rf = film.rfilter()
+    n_spp = _check_spp(spp) or s.sampler().sample_count()
+    # Fast path: with a box pixel filter each sample lands in its own pixel, so the image
+    # is a per-pixel mean of the integrator's samples; radiance and both tangents are then
+    # computed in one kernel (integ.render splats into the film, and the AD traversal of
+    # that scatter/gather costs one kernel per tangent, each recomputing the primal).
+    # Same sampler calls in the same order as Mitsuba's SamplingIntegrator.render, so the
+    # image equals render()'s for the seed up to float summation order.
+    fast = (rf.class_name() == "BoxFilter" and rf.radius() <= 0.5 + 1e-6 and not mi.is_spectral
+            and film.base_channels_count() == 3 and dr.all(film.crop_size() == film.size())
+            and not isinstance(integ, mi.ad.integrators.common.ADIntegrator) and s.get_medium() is None)
     try:
-        # The integrator itself, not mi.render: mi.render wraps it in a custom op that
-        # only differentiates SceneParameters passed to it; here the sensor's own
-        # attached parameters must stay on the AD graph.
-        img = integ.render(scene, s, seed=int(seed), spp=_check_spp(spp) or 0, develop=True, evaluate=False)
-        grads = []
-        for v in (f, a):
-            dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
-            grads.append(dr.grad(img))
-            dr.clear_grad(img)
-        dr.eval(img, grads)
-        out = _to_numpy(dr.detach(img))
-        jac = np.stack([_to_numpy(g) for g in grads], axis=-1)
+        if fast:
+            W, H = (int(v) for v in film.crop_size())
+            sampler = s.sampler()
+            sampler.set_sample_count(n_spp)
+            sampler.set_samples_per_wavefront(n_spp)
+            n = W * H * n_spp
+            sampler.seed(int(seed), n)
+            idx = dr.arange(mi.UInt32, n) // n_spp
+            py = idx // W
+            px = idx - py * W
+            pos = mi.Vector2f(mi.Float(px), mi.Float(py)) + sampler.next_2d()
+            adjusted = pos * mi.ScalarVector2f(1.0 / W, 1.0 / H)
+            aperture = sampler.next_2d() if s.needs_aperture_sample() else mi.Point2f(0.5)
+            t_shutter = mi.Float(s.shutter_open())
+            if s.shutter_open_time() > 0:
+                t_shutter += sampler.next_1d() * s.shutter_open_time()
+            ray, ray_weight = s.sample_ray_differential(t_shutter, mi.Float(0.0), adjusted, aperture)
+            ray.scale_differential(dr.rsqrt(float(n_spp)))
+            spec, _, _ = integ.sample(scene, sampler, ray, None, True)
+            radiance = spec * ray_weight
+            grads = []
+            for v in (f, a):
+                dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
+                grads.append(dr.grad(radiance))
+                dr.clear_grad(radiance)
+            radiance = dr.detach(radiance)
+            dr.eval(radiance, grads)  # one kernel: radiance and both tangents per sample
+
+            def pixel_mean(x):
+                return np.stack([np.array(dr.block_reduce(dr.ReduceOp.Add, x[c], n_spp), dtype=np.float32)
+                                 for c in range(3)], axis=-1).reshape(H, W, 3) / np.float32(n_spp)
+            out = pixel_mean(radiance)
+            jac = np.stack([pixel_mean(g) for g in grads], axis=-1)
+            del radiance, grads, spec, ray, sampler  # free the per-sample arrays before the edge term
+        else:
+            # The integrator itself, not mi.render: mi.render wraps it in a custom op that
+            # only differentiates SceneParameters passed to it; here the sensor's own
+            # attached parameters must stay on the AD graph.
+            img = integ.render(scene, s, seed=int(seed), spp=n_spp, develop=True, evaluate=False)
+            grads = []
+            for v in (f, a):
+                dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
+                grads.append(dr.grad(img))
+                dr.clear_grad(img)
+            dr.eval(img, grads)
+            out = _to_numpy(dr.detach(img))
+            jac = np.stack([_to_numpy(g) for g in grads], axis=-1)
     finally:
         dr.disable_grad(f, a)
         p.update()
+    if edges:
+        from . import edges as _edges
+        edge_spp = max(_edges.MIN_EDGE_SPP, int(math.ceil(_edges.EDGE_SPP_RATIO * n_spp)))
+        jac = jac + _edges.boundary_jacobian(scene, s, spp=edge_spp, seed=int(seed), integrator=integ)
     if not (np.all(np.isfinite(out)) and np.all(np.isfinite(jac))):
         raise FloatingPointError("jacobian produced non-finite values")
     return out, jac

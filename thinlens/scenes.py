@@ -14,6 +14,8 @@ AD term carries.
   them: the occlusion-edge case.
 - ``single_plane``: one fronto-parallel textured plane (only
   tan(angle/2)*|1 - focus_dist/z| is identifiable).
+- ``box_wall``: a textured cube (triangle mesh) at depth 5 in front of a
+  textured wall at depth 10: mesh silhouettes and creases.
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 EXAMPLES_DIR = Path(__file__).resolve().parent.parent / "examples"
-EXAMPLES = ("tilted_plane", "spheres", "single_plane")
+EXAMPLES = ("tilted_plane", "spheres", "single_plane", "box_wall")
 
 
 def example_path(name: str) -> Path:

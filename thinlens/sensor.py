@@ -219,6 +219,9 @@ class DrThinLensSensor(mi.Sensor):
 
         # defocus_radius = focus_dist * tan(defocus_angle / 2), kept on the AD graph
         self.defocus_radius = self.focus_dist * dr.tan(dr.deg2rad(self.defocus_angle) * 0.5)
+        # Opaque: the lens values are kernel inputs, not literals baked into the kernel, so a new
+        # focus_dist/defocus_angle reuses the compiled kernel instead of recompiling (~1-4 s each).
+        dr.make_opaque(self.focus_dist, self.defocus_angle, self.defocus_radius)
         self.is_pinhole = angle == 0.0
         # A pinhole draws no lens sample, exactly as Mitsuba's ``perspective``.
         self.m_needs_sample_3 = not self.is_pinhole

@@ -1,0 +1,195 @@
+"""Boundary (occlusion-edge) term of the lens Jacobian against finite differences.
+
+Reference: central differences of Mitsuba's built-in ``thinlens`` with common
+random numbers (:func:`thinlens.edges.fd_jacobian`), over several seeds; the
+seed-to-seed spread gives its standard error. The Jacobian under test uses the
+same seeds as the reference (common random numbers between the two as well: the
+built-in thinlens and dr_thinlens draw the same samples for a seed), so the
+combined standard error is that of the per-seed difference J_s - FD_s (its
+spread over seeds, covariance included). A projection passes when
+
+    |mean_s(J_s - FD_s)| <= max(5 % |mean(FD)|, 3 * se(J_s - FD_s)).
+
+Lens: defocus_angle 6 degrees. A first version at 3 degrees (12 seeds x 512
+spp, unpaired errors) could not tell the interior-only Jacobian from the
+corrected one (within 1.5x and 1.0x of the tolerance); the boundary term's
+share of a smooth projection grows with the circle of confusion, so the wider
+aperture gives the comparison its power.
+
+Noise note: the interior term (Dr.Jit AD) is heavy-tailed at grazing rays on
+spheres (hit-point velocity ~ 1/cos): a single sample can carry ~20x a pixel's
+usual derivative. With 12 seeds x 512 spp one such outlier put a spheres
+projection at 1.13x its tolerance; the budget is therefore spread over more
+seeds (24 x 256 spp, same total), which estimates the spread of such tails better.
+"""
+import math
+
+import numpy as np
+import pytest
+
+import thinlens as tl
+from thinlens import edges as E
+from thinlens.scenes import example_path as _example_path
+
+
+def example_path(name):
+    # box_wall.xml sits with the bundled examples (scenes.EXAMPLES does not list it)
+    return _example_path("spheres").parent / f"{name}.xml"
+
+W, H = 48, 32
+SEEDS = 24
+SPP = 256          # Jacobian and FD reference, per seed
+N_SMOOTH = 4       # smooth random weight maps (plus the flat one)
+FMAX = 5           # their cosines have 1..FMAX cycles per image
+
+CASES = {
+    # lens chosen from the scene layout (focus between near and far objects), not tuned
+    "spheres": dict(focus_dist=6.5, defocus_angle=6.0),
+    "box_wall": dict(focus_dist=8.0, defocus_angle=6.0),
+}
+
+
+def _tolerance(fd_mean, se):
+    return np.maximum(0.05 * np.abs(fd_mean), 3.0 * se)
+
+
+@pytest.fixture(scope="module")
+def measured():
+    out = {}
+    for name, lens in CASES.items():
+        sc = tl.load_scene(example_path(name), width=W, height=H, spp=SPP, **lens)
+        twin = E.builtin_twin(sc)
+        maps = E.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
+        fd, interior, full = [], [], []
+        edge_spp = max(E.MIN_EDGE_SPP, int(np.ceil(E.EDGE_SPP_RATIO * SPP)))
+        for s in range(SEEDS):
+            fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=SPP, **lens), maps))
+            _, j_int = tl.jacobian(sc, spp=SPP, seed=s, edges=False, **lens)
+            b = E.boundary_jacobian(sc, spp=edge_spp, seed=s)
+            interior.append(E.projections(j_int, maps))
+            full.append(E.projections(j_int + b, maps))
+        out[name] = dict(sc=sc, lens=lens, maps=maps, fd=np.array(fd), interior=np.array(interior),
+                         full=np.array(full), j_int0=j_int, b0=b, seed0=SEEDS - 1)
+    return out
+
+
+def _compare(est, fd):
+    """Paired over seeds: mean difference and its tolerance, per (map, parameter)."""
+    d = est - fd
+    se = d.std(0, ddof=1) / np.sqrt(len(d))
+    diff = d.mean(0)
+    tol = _tolerance(fd.mean(0), se)
+    return diff, tol
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_jacobian_matches_fd(measured, name):
+    m = measured[name]
+    diff, tol = _compare(m["full"], m["fd"])
+    bad = np.argwhere(np.abs(diff) > tol)
+    print(f"\n{name}: corrected Jacobian, worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
+    assert len(bad) == 0, (f"{name}: projections (map, param) {bad.tolist()} off: "
+                           f"diff {diff[tuple(bad.T)]} tol {tol[tuple(bad.T)]}; FD {m['fd'].mean(0)}")
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_interior_only_fails(measured, name):
+    m = measured[name]
+    diff, tol = _compare(m["interior"], m["fd"])
+    worst = float(np.max(np.abs(diff) / tol))
+    print(f"\n{name}: interior only, worst |J - FD| / tolerance = {worst:.2f}")
+    # a clear margin: some projection is off by more than twice its tolerance
+    assert worst > 2.0, f"{name}: interior-only Jacobian within {worst:.2f} x tolerance of FD"
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_jacobian_edges_hook(measured, name):
+    """render.jacobian(edges=True) is the interior term plus boundary_jacobian at the default budget."""
+    m = measured[name]
+    s = m["seed0"]
+    _, j = tl.jacobian(m["sc"], spp=SPP, seed=s, **m["lens"])
+    expect = m["j_int0"] + m["b0"]
+    assert np.allclose(j, expect, atol=1e-5 * max(1.0, float(np.abs(expect).max())))
+    assert np.abs(m["b0"]).sum() > 0
+
+
+def test_boundary_seed_and_budget():
+    sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=4, focus_dist=6.5, defocus_angle=3.0)
+    a = E.boundary_jacobian(sc, spp=4, seed=3)
+    assert a.shape == (H, W, 3, 2) and a.dtype == np.float32
+    assert np.array_equal(a, E.boundary_jacobian(sc, spp=4, seed=3))
+    assert not np.array_equal(a, E.boundary_jacobian(sc, spp=4, seed=4))
+    # pinhole: nothing moves to first order
+    tl.set_lens(sc, defocus_angle=0.0)
+    assert not np.any(E.boundary_jacobian(sc, spp=4, seed=3))
+
+
+def test_pure_edge_scene_matches_fd():
+    """Constant-albedo shapes (sphere, cube mesh, rectangle, disk) under a constant sky: the
+    derivative is (almost) all boundary term, so the edge estimator is checked on its own."""
+    import mitsuba as mi
+
+    def diffuse(rgb, two=False):
+        b = {"type": "diffuse", "reflectance": {"type": "rgb", "value": rgb}}
+        return {"type": "twosided", "bsdf": b} if two else b
+    T = mi.ScalarTransform4f
+    d = {"type": "scene", "integrator": {"type": "direct"},
+         "sensor": {"type": "perspective", "fov": 40.0,
+                    "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"}},
+                    "sampler": {"type": "independent", "sample_count": 64}},
+         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.2, 0.3, 0.4]}},
+         "sphere": {"type": "sphere", "center": [-1.0, -0.5, 4.0], "radius": 0.5, "bsdf": diffuse([0.9, 0.5, 0.1])},
+         "cube": {"type": "cube", "to_world": T().translate([0.3, 0.1, 7.0]).rotate([0.3, 1, 0.2], 35).scale(0.8),
+                  "bsdf": diffuse([0.1, 0.8, 0.3])},
+         "rect": {"type": "rectangle", "to_world": T().translate([1.2, -0.6, 3.5]).rotate([0, 1, 0], 30).scale(0.4),
+                  "bsdf": diffuse([0.6, 0.6, 0.9], True)},
+         "disk": {"type": "disk", "to_world": T().translate([-1.6, 0.6, 9.0]).rotate([1, 0, 0], 20).scale(0.8),
+                  "bsdf": diffuse([0.8, 0.8, 0.2], True)}}
+    lens = dict(focus_dist=5.5, defocus_angle=4.0)
+    sc = tl.load_scene(mi.load_dict(d), **lens)
+    twin = E.builtin_twin(sc)
+    maps = E.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
+    fd, full = [], []
+    for s in range(6):
+        fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=256, **lens), maps))
+        full.append(E.projections(tl.jacobian(sc, spp=256, seed=s, **lens)[1], maps))
+    diff, tol = _compare(np.array(full), np.array(fd))
+    print(f"\npure-edge scene: worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
+    assert np.all(np.abs(diff) <= tol), (diff, tol)
+
+
+def test_obj_mesh_silhouettes_match_fd(tmp_path):
+    """A flat-shaded OBJ mesh (UV sphere, shared vertices, welded edges) under a constant sky:
+    its silhouette edges change with the lens point; the derivative is all boundary term."""
+    import mitsuba as mi
+    nu, nv = 24, 12
+    V = [[math.sin(math.pi * j / nv) * math.cos(2 * math.pi * i / nu), math.cos(math.pi * j / nv),
+          math.sin(math.pi * j / nv) * math.sin(2 * math.pi * i / nu)] for j in range(nv + 1) for i in range(nu)]
+    F = []
+    for j in range(nv):
+        for i in range(nu):
+            a, b = j * nu + i, j * nu + (i + 1) % nu
+            c, d = a + nu, b + nu
+            F += [[a, b, c], [b, d, c]]
+    obj = tmp_path / "ball.obj"
+    obj.write_text("".join("v %f %f %f\n" % tuple(v) for v in V)
+                   + "".join("f %d %d %d\n" % (f[0] + 1, f[1] + 1, f[2] + 1) for f in F))
+    d = {"type": "scene", "integrator": {"type": "direct"},
+         "sensor": {"type": "perspective", "fov": 40.0,
+                    "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"}},
+                    "sampler": {"type": "independent", "sample_count": 64}},
+         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.2, 0.3, 0.4]}},
+         "ball": {"type": "obj", "filename": str(obj), "face_normals": True,
+                  "to_world": mi.ScalarTransform4f().translate([-0.5, -0.2, 7.0]).scale(0.9),
+                  "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.9, 0.5, 0.1]}}}}
+    lens = dict(focus_dist=5.5, defocus_angle=4.0)
+    sc = tl.load_scene(mi.load_dict(d), **lens)
+    twin = E.builtin_twin(sc)
+    maps = E.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
+    fd, full = [], []
+    for s in range(6):
+        fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=256, **lens), maps))
+        full.append(E.projections(tl.jacobian(sc, spp=256, seed=s, **lens)[1], maps))
+    diff, tol = _compare(np.array(full), np.array(fd))
+    print(f"\nOBJ mesh: worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
+    assert np.all(np.abs(diff) <= tol), (diff, tol)
