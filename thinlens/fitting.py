@@ -14,9 +14,9 @@ The data's way through :func:`fit`:
    the bounds focus_dist > 0 and 0 < defocus_angle < 180 hold by
    construction. Results are reported in world units and degrees.
 4. **Blind start** (no ``init``). A grid over the scene's depth range (from
-   pinhole rays) and over blur sizes from a fraction of a pixel to a third of
-   the image, at reduced resolution and spp, scored by the noise-corrected
-   loss below. The two best separate basins are refined (the twin solution
+   pinhole rays) and over tan(angle/2) from 0.15 pixel to 0.9 (84 degrees),
+   at reduced resolution and spp, scored by plain L2 with common random
+   numbers. The two best separate basins are refined (the twin solution
    on the other side of the nearer depth is one of them) and the better
    kept; a warning is given when the runner-up is within noise.
 5. **Refinement** at full resolution with the chosen optimistix solver, in
@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import warnings as warnings_module
 import math
 import time
 from dataclasses import dataclass, field
@@ -445,12 +446,35 @@ def _check_target(scene, target, mask, warnings):
         warnings.append(f"target: {int(bad.sum())} NaN/Inf pixels masked out")
         weight = weight * ~bad
         t = np.where(bad, 0.0, t)
+    hot = _hot_pixels(t, weight)
+    if hot.any():
+        warnings.append(f"target: {int(hot.sum())} hot pixels (over 10x their neighbourhood) masked out")
+        weight = weight * ~hot[..., None]
     if weight.sum() < 16:
         raise ValueError(f"target: only {int(weight.sum())} usable pixels")
     used = t[np.broadcast_to(weight > 0, t.shape)]
     if float(used.max() - used.min()) <= 1e-6 * max(1.0, float(np.abs(used).max())):
         raise ValueError(f"target: constant image (value {float(used.mean()):.6g}): nothing to fit")
     return t * weight, weight
+
+
+def _hot_pixels(t, weight, factor=10.0):
+    """Pixels brighter than ``factor`` times both the median of their 8 neighbours and the 90th percentile.
+
+    Fireflies of a photo or a renderer: no lens blur makes one pixel ten times
+    its surroundings, and left in, a few of them drag a least-squares fit.
+    """
+    h, w = t.shape[:2]
+    lum = t.max(axis=-1)
+    valid = weight[..., 0] > 0
+    pad = np.pad(np.where(valid, lum, np.nan), 1, constant_values=np.nan)
+    neigh = np.stack([pad[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx]
+                      for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx])
+    with np.errstate(all="ignore"), warnings_module.catch_warnings():
+        warnings_module.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(neigh, axis=0)
+    ref = np.maximum(np.nan_to_num(med, nan=0.0), np.percentile(lum[valid], 90))
+    return valid & (lum > factor * ref) & (lum > 0)
 
 
 def _check_init(init):
@@ -703,7 +727,7 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=12
     h, w = film_size(level.scene)
     x_fov = float(np.asarray(sensor_of(level.scene).x_fov).ravel()[0])
     pix = 2 * math.tan(math.radians(x_fov) / 2) / (w * level.factor)  # full-resolution pixel
-    t_grid = np.geomspace(0.15 * pix, min(0.9, (w * level.factor / 3) * pix), n_v)
+    t_grid = np.geomspace(0.15 * pix, 0.9, n_v)  # up to ~84 degrees: wide apertures in shallow scenes
     v_grid = np.log(t_grid)
     from .render import render
     blind_seed = _seeds(seed, 0)
