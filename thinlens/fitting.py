@@ -624,8 +624,10 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         else:
             candidates = [coords.to_internal(*init)]
 
-        # Stage A: each candidate refined at the coarse level; candidates that the coarse level
-        # already tells apart (3 standard errors) are dropped before any full-resolution work.
+        # Stage A: each candidate refined at the coarse level. None is dropped there: at reduced
+        # resolution the occlusion edges that tell a twin from the truth are blurred away
+        # (box_wall at (8, 2): the coarse level preferred the twin at 17, 0.55 by > 3 standard
+        # errors; full resolution picks the truth).
         spp_a = max(4, spp // 4)
         if coarse.factor > 1:
             zs = []
@@ -633,8 +635,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
                 z, _, _ = _stage(coarse, z, solver, blind_spp * 2, seed, 10 + ci, run, coords, integrator, edges,
                                  max_steps, 1e-3, atol, f"coarse{ci}", unbiased=unbiased)
                 zs.append(z)
-            candidates = [c[1] for c in _rank(coarse, zs, blind_spp * 8, seed, 15, coords, integrator, run,
-                                              keep_within=3.0)]
+            candidates = zs
         # Stage B: the surviving candidates at full resolution and spp/4; the better is kept.
         zs = []
         for ci, z in enumerate(candidates):
