@@ -22,6 +22,8 @@ def main(argv=None):
     ap.add_argument("--target-spp", type=int, default=2048)
     ap.add_argument("--solver", default="levenberg-marquardt")
     ap.add_argument("--pairs", nargs="*", default=["3.5,2.5", "6,2", "2.8,3", "2.2,4"])
+    ap.add_argument("--interior-too", action="store_true",
+                    help="also fit each target with interior-only derivatives (edges=False), for comparison")
     args = ap.parse_args(argv)
 
     import mitsuba as mi
@@ -40,18 +42,19 @@ def main(argv=None):
         tl.set_lens(scene, focus_dist=f, defocus_angle=a)
         target = np.array(mi.render(builtin_twin(scene), spp=args.target_spp, seed=4242), dtype=np.float32)
         tl.set_lens(scene, focus_dist=10.0, defocus_angle=0.0)
-        t0 = time.perf_counter()
-        r = tl.fit(scene, target, spp=args.spp, solver=args.solver, progress=False)
-        rows.append((f, a, r, time.perf_counter() - t0))
-        print(f"  ({f:g}, {a:g}): focus_dist {100 * (r.focus_dist / f - 1):+.3f}% (stderr {100 * r.focus_dist_stderr / f:.3f}%), "
-              f"defocus_angle {100 * (r.defocus_angle / a - 1):+.3f}% (stderr {100 * r.defocus_angle_stderr / a:.3f}%), "
-              f"converged {r.converged}, {r.renders} renders, {rows[-1][3]:.0f} s", flush=True)
+        for edges in ((True, False) if args.interior_too else (True,)):
+            t0 = time.perf_counter()
+            r = tl.fit(scene, target, spp=args.spp, solver=args.solver, progress=False, edges=edges)
+            rows.append((f, a, r, time.perf_counter() - t0, edges))
+            print(f"  ({f:g}, {a:g}) {'full' if edges else 'interior only'}: focus_dist {100 * (r.focus_dist / f - 1):+.3f}% (stderr {100 * r.focus_dist_stderr / f:.3f}%), "
+                  f"defocus_angle {100 * (r.defocus_angle / a - 1):+.3f}% (stderr {100 * r.defocus_angle_stderr / a:.3f}%), "
+                  f"converged {r.converged}, {r.renders} renders, {rows[-1][3]:.0f} s", flush=True)
     print()
-    print("| truth (focus_dist, defocus_angle) | focus_dist error (stderr) | defocus_angle error (stderr) "
+    print("| truth (focus_dist, defocus_angle) | derivatives | focus_dist error (stderr) | defocus_angle error (stderr) "
           "| converged | renders | seconds | warnings |")
-    print("|---|---|---|---|---|---|---|")
-    for f, a, r, dt in rows:
-        print(f"| ({f:g}, {a:g}) | {100 * (r.focus_dist / f - 1):+.2f}% ({100 * r.focus_dist_stderr / f:.2f}%) | "
+    print("|---|---|---|---|---|---|---|---|")
+    for f, a, r, dt, edges in rows:
+        print(f"| ({f:g}, {a:g}) | {'with edges' if edges else 'interior only'} | {100 * (r.focus_dist / f - 1):+.2f}% ({100 * r.focus_dist_stderr / f:.2f}%) | "
               f"{100 * (r.defocus_angle / a - 1):+.2f}% ({100 * r.defocus_angle_stderr / a:.2f}%) | {r.converged} | "
               f"{r.renders} | {dt:.0f} | {len(r.warnings)} |")
     return 0
