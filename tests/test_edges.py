@@ -124,6 +124,18 @@ def test_boundary_seed_and_budget():
     assert not np.any(E.boundary_jacobian(sc, spp=4, seed=3))
 
 
+def _full_vs_fd(scene_obj, lens, seeds=6, spp=256):
+    """Projections of the full Jacobian and of the CRN finite differences over seeds, compared."""
+    sc = tl.load_scene(scene_obj, **lens)
+    twin = E.builtin_twin(sc)
+    maps = E.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
+    fd, full = [], []
+    for s in range(seeds):
+        fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=spp, **lens), maps))
+        full.append(E.projections(tl.jacobian(sc, spp=spp, seed=s, **lens)[1], maps))
+    return _compare(np.array(full), np.array(fd))
+
+
 def test_pure_edge_scene_matches_fd():
     """Constant-albedo shapes (sphere, cube mesh, rectangle, disk) under a constant sky: the
     derivative is (almost) all boundary term, so the edge estimator is checked on its own."""
@@ -145,15 +157,7 @@ def test_pure_edge_scene_matches_fd():
                   "bsdf": diffuse([0.6, 0.6, 0.9], True)},
          "disk": {"type": "disk", "to_world": T().translate([-1.6, 0.6, 9.0]).rotate([1, 0, 0], 20).scale(0.8),
                   "bsdf": diffuse([0.8, 0.8, 0.2], True)}}
-    lens = dict(focus_dist=5.5, defocus_angle=4.0)
-    sc = tl.load_scene(mi.load_dict(d), **lens)
-    twin = E.builtin_twin(sc)
-    maps = E.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
-    fd, full = [], []
-    for s in range(6):
-        fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=256, **lens), maps))
-        full.append(E.projections(tl.jacobian(sc, spp=256, seed=s, **lens)[1], maps))
-    diff, tol = _compare(np.array(full), np.array(fd))
+    diff, tol = _full_vs_fd(mi.load_dict(d), dict(focus_dist=5.5, defocus_angle=4.0))
     print(f"\npure-edge scene: worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
     assert np.all(np.abs(diff) <= tol), (diff, tol)
 
@@ -182,14 +186,6 @@ def test_obj_mesh_silhouettes_match_fd(tmp_path):
          "ball": {"type": "obj", "filename": str(obj), "face_normals": True,
                   "to_world": mi.ScalarTransform4f().translate([-0.5, -0.2, 7.0]).scale(0.9),
                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.9, 0.5, 0.1]}}}}
-    lens = dict(focus_dist=5.5, defocus_angle=4.0)
-    sc = tl.load_scene(mi.load_dict(d), **lens)
-    twin = E.builtin_twin(sc)
-    maps = E.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
-    fd, full = [], []
-    for s in range(6):
-        fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=256, **lens), maps))
-        full.append(E.projections(tl.jacobian(sc, spp=256, seed=s, **lens)[1], maps))
-    diff, tol = _compare(np.array(full), np.array(fd))
+    diff, tol = _full_vs_fd(mi.load_dict(d), dict(focus_dist=5.5, defocus_angle=4.0))
     print(f"\nOBJ mesh: worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
     assert np.all(np.abs(diff) <= tol), (diff, tol)

@@ -381,15 +381,8 @@ def builtin_jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0):
     dr.enable_grad(fd, ar)
     p.update()
     try:
-        img = scene.integrator().render(scene, s, seed=int(seed), spp=int(spp or 0), develop=True, evaluate=False)
-        grads = []
-        for v in (fd, ar):
-            dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
-            grads.append(dr.grad(img))
-            dr.clear_grad(img)
-        dr.eval(img, grads)
-        out = np.array(dr.detach(img), dtype=np.float32)
-        g_f, g_r = (np.array(g, dtype=np.float64) for g in grads)
+        out, grads = _render.forward_tangents(scene.integrator(), scene, s, (fd, ar), seed=seed, spp=spp)
+        g_f, g_r = (g.astype(np.float64) for g in grads)
     finally:
         dr.disable_grad(fd, ar)
         p.update()

@@ -205,6 +205,25 @@ def render(scene, *, focus_dist=None, defocus_angle=None, spp=None, seed=0, inte
     return out
 
 
+def forward_tangents(integrator, scene, sensor, variables, *, seed, spp):
+    """Render with ``integrator`` and push a unit tangent of each AD variable forward.
+
+    Returns (image, [d image / d variable, ...]) as float32 numpy arrays. The
+    integrator itself is called, not ``mi.render``: mi.render wraps it in a
+    custom op that only differentiates SceneParameters passed to it, while here
+    the variables (e.g. a sensor's own attached parameters) must stay on the
+    AD graph. One kernel per tangent, each recomputing the primal.
+    """
+    img = integrator.render(scene, sensor, seed=int(seed), spp=int(spp or 0), develop=True, evaluate=False)
+    grads = []
+    for v in variables:
+        dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
+        grads.append(dr.grad(img))
+        dr.clear_grad(img)
+    dr.eval(img, grads)
+    return _to_numpy(dr.detach(img)), [_to_numpy(g) for g in grads]
+
+
 def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None, edges: bool = True):
     """Image and its lens Jacobian by Dr.Jit forward-mode AD.
 
@@ -287,18 +306,8 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
             jac = np.stack([pixel_mean(g) for g in grads], axis=-1)
             del radiance, grads, spec, ray, sampler  # free the per-sample arrays before the edge term
         else:
-            # The integrator itself, not mi.render: mi.render wraps it in a custom op that
-            # only differentiates SceneParameters passed to it; here the sensor's own
-            # attached parameters must stay on the AD graph.
-            img = integ.render(scene, s, seed=int(seed), spp=n_spp, develop=True, evaluate=False)
-            grads = []
-            for v in (f, a):
-                dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
-                grads.append(dr.grad(img))
-                dr.clear_grad(img)
-            dr.eval(img, grads)
-            out = _to_numpy(dr.detach(img))
-            jac = np.stack([_to_numpy(g) for g in grads], axis=-1)
+            out, grads = forward_tangents(integ, scene, s, (f, a), seed=seed, spp=n_spp)
+            jac = np.stack(grads, axis=-1)
     finally:
         dr.disable_grad(f, a)
         p.update()
