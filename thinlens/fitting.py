@@ -325,7 +325,6 @@ def _objective(level: Level, coords: Coords, kind: str, spp: int, seeds, run: _R
     each differentiated consistently (``corrected``), else the plain
     mean((I_a - T)^2) of one render.
     """
-    import jax
     import jax.numpy as jnp
     from .bridge import lens_image
     tgt = jnp.asarray(level.target)
@@ -355,7 +354,6 @@ def _objective(level: Level, coords: Coords, kind: str, spp: int, seeds, run: _R
         ra = (ia(p).astype(jnp.float64) - tgt) * wt
         rb = (ib(p).astype(jnp.float64) - tgt) * wt
         return jnp.sum(ra * rb) * norm * norm
-    del jax
     return loss
 
 
