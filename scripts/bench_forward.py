@@ -44,7 +44,7 @@ def main(argv=None):
         builtin = builtin_twin(ours, "thinlens")
         cams = {"builtin": builtin, "concentric": ours, "rejection": rej}
 
-        def run(scene, seed):
+        def timed(scene, seed):
             t = time.perf_counter()
             img = scene.integrator().render(scene, scene.sensors()[0], seed=seed, spp=args.spp)
             dr.eval(img)
@@ -52,13 +52,13 @@ def main(argv=None):
             return time.perf_counter() - t, np.array(img, dtype=np.float64)
 
         for scene in cams.values():  # warm-up: compile / load cached kernels
-            run(scene, 0)
+            timed(scene, 0)
         times = {k: [] for k in cams}
         imgs = {k: [] for k in cams}
         for r in range(args.repeats):
             order = list(cams) if r % 2 == 0 else list(cams)[::-1]
             for k in order:
-                dt, img = run(cams[k], 100 + r)
+                dt, img = timed(cams[k], 100 + r)
                 times[k].append(dt)
                 if r < 4:
                     imgs[k].append(img)

@@ -36,13 +36,14 @@ from __future__ import annotations
 import importlib
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from .fitting import FitResult
+from .scenes import camera_dict, set_builtin_lens, with_sensor  # noqa: F401 (set_builtin_lens re-exported)
 from .sensor import check_defocus_angle, check_focus_dist
 
 _render = importlib.import_module("thinlens.render")  # the module (``thinlens.render`` is also the function)
@@ -105,38 +106,12 @@ def make_scene(path_or_scene, *, camera="dr_thinlens", focus_dist=None, defocus_
     base = _render.load_scene(path_or_scene, focus_dist=focus_dist, defocus_angle=defocus_angle,
                               aperture=aperture, **xml_params)
     s = _render.sensor_of(base)
-    f, a = _render.get_lens(base)
     spp = int(spp or s.sampler().sample_count())
     if valid_spp(sampler, spp) != spp:
         raise ValueError(f"sampler {sampler!r} does not take {spp} spp (next valid: {valid_spp(sampler, spp)})")
-    p = mi.traverse(s)
-    m = np.array(s.to_world.matrix, dtype=np.float64).reshape(4, 4)
-    sensor = {
-        "fov": float(p["x_fov"][0]), "fov_axis": "x",
-        "near_clip": s.near_clip, "far_clip": s.far_clip,
-        "to_world": mi.ScalarTransform4f(m.astype(np.float32)),
-        "film": s.film(), "sampler": {"type": sampler, "sample_count": spp},
-    }
-    if camera == "thinlens":
-        sensor.update(type="thinlens", **_render.builtin_thinlens_params(f, a))
-    else:
-        sensor.update(type="dr_thinlens", focus_dist=f, defocus_angle=a, aperture=s.aperture)
-    d = {"type": "scene", "integrator": base.integrator(), "sensor_0": sensor}
-    for i, sh in enumerate(base.shapes()):
-        d[f"shape_{i}"] = sh
-    for i, e in enumerate(base.emitters()):
-        if e.get_shape() is None:
-            d[f"emitter_{i}"] = e
-    return mi.load_dict(d)
-
-
-def set_builtin_lens(scene, focus_dist, defocus_angle):
-    """Set the built-in ``thinlens`` sensor of ``scene`` to the lens (focus_dist, defocus_angle)."""
-    p = mi.traverse(scene.sensors()[0])
-    bp = _render.builtin_thinlens_params(focus_dist, defocus_angle)
-    p["focus_distance"] = bp["focus_distance"]
-    p["aperture_radius"] = bp["aperture_radius"]
-    p.update()
+    sensor = camera_dict(base, "thinlens" if camera == "thinlens" else "dr_thinlens",
+                         sampler={"type": sampler, "sample_count": spp})
+    return with_sensor(base, sensor)
 
 
 def render_builtin(scene, *, focus_dist=None, defocus_angle=None, spp=None, seed=0) -> np.ndarray:

@@ -502,24 +502,15 @@ def builtin_twin(scene) -> mi.Scene:
     A zero angle becomes 1e-3 degrees (the built-in has no pinhole); change the
     lens with :func:`set_twin_lens`.
     """
-    from .render import get_lens, set_lens
-    from .scenes import builtin_twin as twin_of
-    f, a = get_lens(scene)
-    if a > 0:
-        return twin_of(scene, "thinlens")
-    set_lens(scene, defocus_angle=1e-3)
-    try:
-        return twin_of(scene, "thinlens")
-    finally:
-        set_lens(scene, defocus_angle=a)
+    from .render import get_lens
+    from .scenes import camera_dict, with_sensor
+    return with_sensor(scene, camera_dict(scene, "thinlens", defocus_angle=max(get_lens(scene)[1], 1e-3)))
 
 
 def set_twin_lens(twin, focus_dist, defocus_angle):
-    from .render import builtin_thinlens_params
-    p = mi.traverse(twin.sensors()[0])
-    for k, v in builtin_thinlens_params(focus_dist, defocus_angle).items():
-        p[k] = v
-    p.update()
+    """:func:`thinlens.scenes.set_builtin_lens`."""
+    from .scenes import set_builtin_lens
+    set_builtin_lens(twin, focus_dist, defocus_angle)
 
 
 #: Central-difference steps (focus_dist in world units, defocus_angle in degrees) of the reference.

@@ -172,8 +172,8 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
     one, so those samples only cost time).
     """
     import mitsuba as mi
-    from .render import get_lens, load_scene, render
-    from .scenes import with_sensor
+    from .render import get_lens, render
+    from .scenes import camera_dict, with_sensor
     integ = scene.integrator()
     name = integ.class_name()
     if name != "DirectIntegrator":
@@ -191,18 +191,13 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
     if "bsdf_samples = 0" in props:
         return integ, f"{name} (the scene's own, already without BSDF samples)"
     cheap = mi.load_dict({"type": "direct", "emitter_samples": emitter_samples, "bsdf_samples": 0})
-    f, a = get_lens(scene)
-    from .render import sensor_of
-    sens = sensor_of(scene)
-    small = load_scene(with_sensor(scene, {"type": "dr_thinlens", "focus_dist": f, "defocus_angle": max(a, 1.0),
-                                           "fov": float(np.asarray(sens.x_fov).ravel()[0]),
-                                           "to_world": mi.ScalarTransform4f(np.array(sens.to_world.matrix, dtype=np.float32).reshape(4, 4)),
-                                           "film": {"type": "hdrfilm", "width": size, "height": size},
-                                           "sampler": {"type": "independent", "sample_count": spp}}))
+    small = with_sensor(scene, camera_dict(scene, defocus_angle=max(get_lens(scene)[1], 1.0),
+                                           film={"type": "hdrfilm", "width": size, "height": size},
+                                           sampler={"type": "independent", "sample_count": spp}))
     ref = render(small, seed=11)
     alt = render(small, seed=11, integrator=cheap)
     if np.abs(ref - alt).max() <= 1e-5 * max(1.0, float(np.abs(ref).max())):
-        return cheap, f"direct with bsdf_samples=0 (all emitters are delta lights; same image checked by rendering)"
+        return cheap, "direct with bsdf_samples=0 (all emitters are delta lights; same image checked by rendering)"
     return integ, f"{name} (the scene's own; the cheaper candidate rendered differently)"
 
 
@@ -228,23 +223,16 @@ def _downsample(img: np.ndarray, k: int) -> np.ndarray:
 
 
 def _level(scene, target, weight, k: int, spp: int, integrator) -> Level:
-    import mitsuba as mi
-    from .render import get_lens, load_scene, sensor_of
-    from .scenes import with_sensor
+    from .scenes import camera_dict, with_sensor
     if k == 1:
         return Level(scene, target, weight, 1)
-    s = sensor_of(scene)
     h, w = target.shape[0] // k, target.shape[1] // k
-    f, a = get_lens(scene)
-    small = with_sensor(scene, {"type": "dr_thinlens", "focus_dist": f, "defocus_angle": a, "aperture": s.aperture,
-                                "fov": float(np.asarray(s.x_fov).ravel()[0]), "near_clip": s.near_clip,
-                                "far_clip": s.far_clip,
-                                "to_world": mi.ScalarTransform4f(np.array(s.to_world.matrix, dtype=np.float32).reshape(4, 4)),
-                                "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
-                                "sampler": {"type": "independent", "sample_count": spp}})
+    small = with_sensor(scene, camera_dict(scene, film={"type": "hdrfilm", "width": w, "height": h,
+                                                        "rfilter": {"type": "box"}},
+                                           sampler={"type": "independent", "sample_count": spp}))
     wt = _downsample(weight, k)
     tg = np.where(wt > 0, _downsample(target * weight, k) / np.maximum(wt, 1e-12), 0.0)
-    return Level(load_scene(small), tg, (wt > 0.999).astype(np.float64), k)
+    return Level(small, tg, (wt > 0.999).astype(np.float64), k)
 
 
 def _coarse_factor(h: int, w: int, max_width: int = 64) -> int:

@@ -87,25 +87,54 @@ def with_sensor(scene, sensor) -> "mi.Scene":
     return mi.load_dict(d)
 
 
-def builtin_twin(scene, kind: str = "thinlens"):
-    """Mitsuba's own camera with the same pose, fov, film, sampler and lens as the scene's dr_thinlens.
+def camera_dict(scene, kind: str = "dr_thinlens", *, focus_dist=None, defocus_angle=None, film=None,
+                sampler=None) -> dict:
+    """A sensor dict with the pose, fov, clip planes, film, sampler and lens of the scene's dr_thinlens.
 
-    ``kind="thinlens"``: aperture_radius = focus_dist * tan(defocus_angle / 2);
-    ``kind="perspective"``: the pinhole. The sensor is built anew (own film and
-    sampler objects of the same settings), so both scenes can render side by side.
+    ``kind``: ``dr_thinlens`` (its aperture map too), ``thinlens`` (Mitsuba's
+    built-in, aperture_radius = focus_dist * tan(defocus_angle / 2)) or
+    ``perspective`` (the pinhole). ``focus_dist``/``defocus_angle`` replace the
+    scene's lens, ``film``/``sampler`` (dicts or objects) its film and sampler;
+    otherwise the scene's film and sampler objects are shared.
     """
     import mitsuba as mi
     import numpy as np
     from .render import builtin_thinlens_params, get_lens, sensor_of
     from .sensor import _matrix
     s = sensor_of(scene)
-    film, sampler = s.film(), s.sampler()
+    f0, a0 = get_lens(scene)
+    f = f0 if focus_dist is None else focus_dist
+    a = a0 if defocus_angle is None else defocus_angle
     d = {"type": kind, "fov": float(np.asarray(s.x_fov).ravel()[0]), "fov_axis": "x",
          "near_clip": s.near_clip, "far_clip": s.far_clip,
          "to_world": mi.ScalarTransform4f(_matrix(s.to_world).astype(np.float32)),
-         "film": film, "sampler": sampler}
-    if kind == "thinlens":
-        d.update(builtin_thinlens_params(*get_lens(scene)))
+         "film": s.film() if film is None else film, "sampler": s.sampler() if sampler is None else sampler}
+    if kind == "dr_thinlens":
+        d.update(focus_dist=float(f), defocus_angle=float(a), aperture=s.aperture)
+    elif kind == "thinlens":
+        d.update(builtin_thinlens_params(f, a))
     elif kind != "perspective":
+        raise ValueError(f"kind: expected 'dr_thinlens', 'thinlens' or 'perspective', got {kind!r}")
+    return d
+
+
+def builtin_twin(scene, kind: str = "thinlens"):
+    """The scene with Mitsuba's own camera (``thinlens`` or ``perspective``) in place of its dr_thinlens.
+
+    Same pose, fov, clip planes and lens; the film and sampler objects are
+    shared, so for one seed both render the same image (concentric aperture).
+    Change its lens with :func:`set_builtin_lens`.
+    """
+    if kind not in ("thinlens", "perspective"):
         raise ValueError(f"kind: expected 'thinlens' or 'perspective', got {kind!r}")
-    return with_sensor(scene, d)
+    return with_sensor(scene, camera_dict(scene, kind))
+
+
+def set_builtin_lens(scene, focus_dist, defocus_angle):
+    """Set the built-in ``thinlens`` first sensor of ``scene`` to the lens (focus_dist, defocus_angle)."""
+    import mitsuba as mi
+    from .render import builtin_thinlens_params
+    p = mi.traverse(scene.sensors()[0])
+    for k, v in builtin_thinlens_params(focus_dist, defocus_angle).items():
+        p[k] = v
+    p.update()
