@@ -2,12 +2,16 @@
 """Fit cost in render-equivalents, against Mitsuba-style Adam and Nelder–Mead, measured in one run.
 
 For each example scene and truth, with a target from Mitsuba's built-in
-thinlens at --target-spp:
+thinlens at --target-spp, at the example's own film size and spp unless
+--width/--height/--spp say otherwise:
 
 - one primal render at the final settings (size, --spp) is timed (median of 5):
   the unit, a *render-equivalent*;
-- thinlens's default fit (blind start, Levenberg–Marquardt + decorrelated
-  Gauss–Newton) is timed: fit time / render time (goal <= 25);
+- thinlens's default fit (blind start, Levenberg–Marquardt at the coarse
+  level, Newton on the unbiased estimating equation at full resolution) is
+  timed twice: first in the process (JAX compiles its solver steps: about
+  four compilations, once per process) and again with another seed (the
+  compiled steps reused): fit time / render time (goal <= 25);
 - from one common start (--init-offset off the truth), thinlens (LM), Adam
   (``thinlens.baselines.adam_fit``: mi.ad.Adam on the same Jacobians) and
   Nelder–Mead (optimistix, noise-corrected loss) each run; the time at which
@@ -44,9 +48,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", nargs="*", default=["tilted_plane"])
     ap.add_argument("--truth", default="3.5,2.5")
-    ap.add_argument("--width", type=int, default=128)
-    ap.add_argument("--height", type=int, default=96)
-    ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("--width", type=int, default=None, help="film width (default: the example's)")
+    ap.add_argument("--height", type=int, default=None, help="film height (default: the example's)")
+    ap.add_argument("--spp", type=int, default=None, help="final spp of the fits (default: the example's sampler)")
     ap.add_argument("--target-spp", type=int, default=2048)
     ap.add_argument("--init-offset", type=float, default=0.15, help="relative offset of the common start")
     ap.add_argument("--adam-iters", type=int, default=150)
@@ -64,25 +68,31 @@ def main(argv=None):
     init = (truth[0] * (1 + args.init_offset), truth[1] * (1 - args.init_offset))
     rows = []
     for name in args.scenes:
-        scene = tl.load_scene(example_path(name), width=args.width, height=args.height, spp=args.spp)
+        over = {k: v for k, v in (("width", args.width), ("height", args.height), ("spp", args.spp)) if v}
+        scene = tl.load_scene(example_path(name), **over)
+        spp = int(tl.sensor_of(scene).sampler().sample_count()) if args.spp is None else args.spp
+        h, w = tl.film_size(scene)
         tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
         target = np.array(mi.render(builtin_twin(scene), spp=args.target_spp, seed=31337), dtype=np.float32)
         ts = []
         for k in range(6):
             t = time.perf_counter()
-            tl.render(scene, focus_dist=truth[0] * (1 + 0.01 * k), defocus_angle=truth[1], spp=args.spp, seed=k)
+            tl.render(scene, focus_dist=truth[0] * (1 + 0.01 * k), defocus_angle=truth[1], spp=spp, seed=k)
             ts.append(time.perf_counter() - t)
         t_render = statistics.median(ts[1:])
-        print(f"{name} {args.width}x{args.height} at {args.spp} spp: one render {t_render:.3f} s", flush=True)
+        print(f"{name} {w}x{h} at {spp} spp: one render {t_render:.3f} s", flush=True)
 
-        blind = tl.fit(scene, target, spp=args.spp, progress=False)
-        print(f"  blind thinlens fit: {blind.wall_time_s:.1f} s = {blind.wall_time_s / t_render:.0f} "
-              f"render-equivalents, error {100 * _err((blind.focus_dist, blind.defocus_angle), truth):.2f}%",
-              flush=True)
+        blinds = []
+        for label, seed in (("first in process" if not rows else "first of this scene", 0), ("again", 1)):
+            b = tl.fit(scene, target, spp=spp, progress=False, seed=seed)
+            blinds.append(b)
+            print(f"  blind thinlens fit ({label}, seed {seed}): {b.wall_time_s:.1f} s = "
+                  f"{b.wall_time_s / t_render:.1f} render-equivalents, {b.renders} renderer calls, "
+                  f"error {100 * _err((b.focus_dist, b.defocus_angle), truth):.2f}%", flush=True)
         runs = {
-            "thinlens (LM)": tl.fit(scene, target, init=init, spp=args.spp, progress=False),
-            "adam": adam_fit(scene, target, init=init, spp=args.spp, max_iters=args.adam_iters),
-            "nelder-mead": tl.fit(scene, target, init=init, spp=args.spp, solver="nelder-mead", progress=False),
+            "thinlens (LM)": tl.fit(scene, target, init=init, spp=spp, progress=False),
+            "adam": adam_fit(scene, target, init=init, spp=spp, max_iters=args.adam_iters),
+            "nelder-mead": tl.fit(scene, target, init=init, spp=spp, solver="nelder-mead", progress=False),
         }
         final = _err((runs["thinlens (LM)"].focus_dist, runs["thinlens (LM)"].defocus_angle), truth)
         tol = max(final, 0.005)
@@ -94,17 +104,18 @@ def main(argv=None):
             print(f"  {method:14s} final error {100 * err:.2f}%, {r.wall_time_s:.1f} s, "
                   f"reaches {100 * tol:.2f}% at {'never' if t is None else f'{t:.1f} s = {t / t_render:.0f} RE'}",
                   flush=True)
-        rows.append((name, t_render, blind, reach, tol))
+        rows.append((name, f"{w}x{h}, {spp} spp", t_render, blinds, reach, tol))
 
     print()
-    print("| scene | blind fit (render-equivalents) | error | to reach tol: thinlens | Adam | Nelder–Mead "
+    print("| scene | settings | blind fit (RE): first / again | error | to reach tol: thinlens | Adam | Nelder–Mead "
           "| Adam / thinlens | NM / thinlens |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, t_render, blind, reach, tol in rows:
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, settings, t_render, blinds, reach, tol in rows:
         re = {k: (None if v is None else v / t_render) for k, v in reach.items()}
         fmt = lambda x: "never" if x is None else f"{x:.0f}"  # noqa: E731
         ratio = lambda k: ("inf" if re[k] is None else f"{re[k] / re['thinlens (LM)']:.1f}")  # noqa: E731
-        print(f"| {name} | {blind.wall_time_s / t_render:.0f} | "
+        blind = blinds[-1]
+        print(f"| {name} | {settings} | {blinds[0].wall_time_s / t_render:.0f} / {blind.wall_time_s / t_render:.0f} | "
               f"{100 * _err((blind.focus_dist, blind.defocus_angle), truth):.2f}% | "
               f"{fmt(re['thinlens (LM)'])} (tol {100 * tol:.2f}%) | {fmt(re['adam'])} | {fmt(re['nelder-mead'])} | "
               f"{ratio('adam')} | {ratio('nelder-mead')} |")

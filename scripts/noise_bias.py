@@ -8,8 +8,9 @@ from a start near the truth, over several Monte Carlo seeds:
 
 - before: ``fit(..., unbiased=False)``: Levenberg–Marquardt on the plain L2
   loss with the exact derivative of the noisy render;
-- after: ``fit(...)`` (default): the same, then Gauss–Newton with residual and
-  Jacobian from independent samples;
+- after: ``fit(...)`` (default): for least squares, Newton on the estimating
+  equation J_b^T r_a + J_a^T r_b = 0 of two independent renders (each
+  residual with the other's Jacobian); for BFGS, the corrected loss;
 
 for each solver given, and prints the mean relative error of each parameter
 with its standard error over seeds (a bias shows as a mean many standard

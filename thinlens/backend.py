@@ -119,6 +119,19 @@ def is_ad_variant() -> bool:
     return "_ad_" in (mi.variant() or "")
 
 
+def new_scope() -> None:
+    """Separate Dr.Jit's basic blocks at a hand-over between threads.
+
+    JAX runs host callbacks (the bridge's renders) on its own threads; Dr.Jit
+    requires a new scope before one thread uses arrays another created.
+    """
+    import drjit as dr
+    import mitsuba as mi
+    if mi.variant() is None or mi.variant().startswith("scalar"):
+        return
+    dr.detail.new_scope(dr.JitBackend.CUDA if mi.variant().startswith("cuda") else dr.JitBackend.LLVM)
+
+
 def main(argv=None) -> int:
     """``python -m thinlens.backend``: probe the LLVM backend, print the library, exit 0 or 2."""
     try:

@@ -16,28 +16,40 @@ The data's way through :func:`fit`:
 4. **Blind start** (no ``init``). A grid over the scene's depth range (from
    pinhole rays) and over tan(angle/2) from 0.15 pixel to 0.9 (84 degrees),
    at reduced resolution and spp, scored by plain L2 with common random
-   numbers. The two best separate basins are refined (the twin solution
-   on the other side of the nearer depth is one of them) and the better
-   kept; a warning is given when the runner-up is within noise.
-5. **Refinement** at full resolution with the chosen optimistix solver, in
-   stages of growing spp, each with fresh Monte Carlo seeds and common random
-   numbers within the stage (the objective is then deterministic).
-6. **Uncertainty.** A cluster-robust sandwich covariance (8x8-pixel clusters,
-   for pixel filters that correlate neighbours) from the Jacobian and
-   residuals at the optimum; it includes the target's and the render's noise.
-   Directions that the image does not determine get warnings naming the
-   parameter and a large (possibly infinite) stderr.
+   numbers. The two best separate basins go on (the twin solution on the
+   other side of the nearer depth is one of them).
+5. **Coarse refinement**: each candidate by the chosen solver at the coarse
+   level (a few cheap iterations: only the basin matters there); candidates
+   with no loss barrier between them are merged.
+6. **Unbiased refinement** at full resolution: Newton's method
+   (``optimistix.Newton``) on the estimating equation of two independent
+   renders (below), first at spp/4 for every surviving candidate (the better
+   by the noise-corrected loss is kept; a warning when the runner-up is
+   within noise), then at the final spp with fresh seeds. Each ends when a
+   step moves both parameters by less than a fraction (1/2, then 1/10) of
+   their standard errors: the statistical precision, not a float tolerance,
+   decides when to stop.
+7. **Uncertainty.** A cluster-robust sandwich covariance (8x8-pixel clusters,
+   for pixel filters that correlate neighbours) from the last evaluation's
+   two Jacobians and residuals; it includes the target's and the render's
+   noise. Directions that the image does not determine get warnings naming
+   the parameter and a large (possibly infinite) stderr.
+
+Every solver step is compiled once per image shape (what is rendered, the
+seeds and spp are array arguments, see ``thinlens.bridge``): the stages of a
+fit and later fits in the same process reuse the compiled steps.
 
 Monte Carlo noise and bias. A render with few samples has variance that
 grows with the aperture, so the plain L2 loss ``E|I - T|^2 = |E I - T|^2 +
 Var I`` prefers less blur. The fix here:
 
-- least squares (Levenberg–Marquardt, Gauss–Newton): the residual uses seed
-  a and its Jacobian seed b (independent); the stationary condition
-  J_b^T r_a = 0 then has expectation J^T (E I - T) = 0, whose root is the
-  noise-free optimum. Levenberg–Marquardt's step acceptance still compares the
-  biased |r_a|^2, so its result is polished by decorrelated Gauss–Newton
-  steps (which always accept) at the final spp;
+- least squares (Levenberg–Marquardt, Gauss–Newton): the refinement solves
+  g(z) = J_b^T r_a + J_a^T r_b = 0 with r_a = I_a - T, r_b = I_b - T two
+  independent renders at spp/2 and J_a, J_b their Jacobians: each residual
+  meets only the other's Jacobian, so E g = 2 J̄^T (E I - T), zero at the
+  noise-free optimum. Newton's step uses A = J_a^T J_b + J_b^T J_a, an
+  unbiased estimate of 2 J̄^T J̄ (J_a^T J_a would add the Jacobian's noise
+  variance and shorten every step);
 - scalar minimisers (BFGS, Nelder–Mead): the loss mean((I_a - T)(I_b - T))
   with two independent half-spp renders, whose expectation is |E I - T|^2
   with no variance term.
@@ -47,6 +59,7 @@ Var I`` prefers less blur. The fix here:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import warnings as warnings_module
 import math
@@ -126,12 +139,11 @@ class Coords:
     S_MIN, S_MAX = 1e-6, 1e6
     V_MIN, V_MAX = -22.0, 6.0
 
-    def to_lens(self, z):
-        """JAX: internal (2,) -> [focus_dist, defocus_angle] (clamped into the valid box)."""
-        import jax.numpy as jnp
-        s = jnp.clip(z[0], self.S_MIN, self.S_MAX)
-        v = jnp.clip(z[1], self.V_MIN, self.V_MAX)
-        return jnp.stack([self.z_ref / s, jnp.degrees(2.0 * jnp.arctan(jnp.exp(v)))])
+    def dlens_dz(self, z) -> np.ndarray:
+        """d(focus_dist, defocus_angle) / d(s, v) at z (inside the box), 2x2."""
+        s, v = float(z[0]), float(z[1])
+        return np.array([[-self.z_ref / s ** 2, 0.0],
+                         [0.0, math.degrees(2 * math.exp(v) / (1 + math.exp(2 * v)))]])
 
     def to_lens_np(self, z):
         s = min(max(float(z[0]), self.S_MIN), self.S_MAX)
@@ -251,7 +263,7 @@ def _coarse_factor(h: int, w: int, max_width: int = 64) -> int:
 # --------------------------------------------------------------------------
 
 class _Run:
-    """Book-keeping shared by all stages: renderer calls, history, time, progress."""
+    """Book-keeping shared by all stages: renderer calls, history, time, progress, the last evaluation."""
 
     def __init__(self, progress: bool):
         self.t0 = time.perf_counter()
@@ -260,13 +272,16 @@ class _Run:
         self.stage = ""
         self.iteration = 0
         self.bar = None
+        self.last = None  # (kind, (f, a), images, jacobians or None) of the latest renderer call
 
     def counter(self, level: Level):
         """Host-side hook of the bridge: every renderer call becomes a history entry."""
-        def count(kind, params, img):
-            self.renders += 1
+        def count(kind, params, imgs, jacs=None):
+            self.renders += 2 if kind == "pair" else 1
+            img = imgs.mean(axis=0) if kind == "pair" else imgs
             r = (img.astype(np.float64) - level.target) * level.weight
             self.log(kind, params, float(np.sum(r * r) / level.n_used))
+            self.last = (kind, params, imgs, jacs)
         return count
 
     def log(self, kind, params, loss):
@@ -296,6 +311,9 @@ def _optimistix_solver(name, rtol, atol):
         # determine (a single plane, a near-pinhole), where plain Gauss-Newton jumps off.
         import lineax as lx
         return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lx.SVD(rcond=1e-3))
+    if name == "newton":  # root finding, for the estimating equation of the unbiased refinement
+        import lineax as lx
+        return optx.Newton(rtol=rtol, atol=atol, linear_solver=lx.SVD(rcond=1e-3))
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     if name == "nelder-mead":
@@ -303,103 +321,165 @@ def _optimistix_solver(name, rtol, atol):
     raise ValueError(f"solver: unknown value {name!r}; expected one of {', '.join(SOLVERS)}")
 
 
-def _objective(level: Level, coords: Coords, kind: str, spp: int, seeds, run: _Run, integrator, edges,
-               decorrelated: bool, corrected: bool = True):
-    """The function optimistix sees, for ``kind`` in {"least_squares", "scalar"}.
+# --------------------------------------------------------------------------
+# Objectives: pure functions of (z, args); what is rendered is data in args
+# --------------------------------------------------------------------------
+#
+# args = (ctl, z_ref, target, weight, k): ctl the bridge's control array (renderer
+# handle, seeds, spp), k the normalisation (1 / sqrt(pixels) / scale for residuals,
+# 1 / (pixels * scale^2) for losses). Being module-level functions of array
+# arguments, each is traced and compiled once per image shape and solver: the
+# stages of a fit, and successive fits, reuse the compiled solver step.
 
-    Least squares: residual (I_a - T) with the Jacobian from seed b when
-    ``decorrelated`` (else from seed a: the exact derivative of the CRN
-    objective). Scalar: mean((I_a - T)(I_b - T)) from two half-spp renders,
-    each differentiated consistently (``corrected``), else the plain
-    mean((I_a - T)^2) of one render.
-    """
+def _to_lens(z, z_ref):
+    """JAX: internal (s, v) -> [focus_dist, defocus_angle], clamped into the valid box (see Coords)."""
     import jax.numpy as jnp
-    from .bridge import lens_image
-    tgt = jnp.asarray(level.target)
-    wt = jnp.asarray(level.weight)
-    norm = 1.0 / math.sqrt(level.n_used)
-    if kind == "least_squares":
-        img = lens_image(level.scene, spp=spp, seed=seeds[0], jac_seed=seeds[1] if decorrelated else seeds[0],
-                         integrator=integrator, edges=edges, counter=run.counter(level))
-
-        def resid(z):
-            return (img(coords.to_lens(z)).astype(jnp.float64) - tgt) * wt * norm
-        return resid
-    if not corrected:
-        img = lens_image(level.scene, spp=spp, seed=seeds[0], integrator=integrator, edges=edges,
-                         counter=run.counter(level))
-
-        def plain(z):
-            r = (img(coords.to_lens(z)).astype(jnp.float64) - tgt) * wt
-            return jnp.sum(r * r) * norm * norm
-        return plain
-    half = max(1, spp // 2)
-    ia = lens_image(level.scene, spp=half, seed=seeds[0], integrator=integrator, edges=edges, counter=run.counter(level))
-    ib = lens_image(level.scene, spp=half, seed=seeds[1], integrator=integrator, edges=edges, counter=run.counter(level))
-
-    def loss(z):
-        p = coords.to_lens(z)
-        ra = (ia(p).astype(jnp.float64) - tgt) * wt
-        rb = (ib(p).astype(jnp.float64) - tgt) * wt
-        return jnp.sum(ra * rb) * norm * norm
-    return loss
+    s = jnp.clip(z[0], Coords.S_MIN, Coords.S_MAX)
+    v = jnp.clip(z[1], Coords.V_MIN, Coords.V_MAX)
+    return jnp.stack([z_ref / s, jnp.degrees(2.0 * jnp.arctan(jnp.exp(v)))])
 
 
-def _scaled(fn, z0, kind):
-    """``fn`` divided by its Gauss-Newton scale at z0, so that solver damping and tolerances are scale-free.
+def _residual_single(z, args):
+    """Least squares on one render, I(z) - T; its derivative from the Jacobian seed in ctl."""
+    import jax.numpy as jnp
+    from . import bridge
+    ctl, z_ref, target, weight, k = args
+    img = bridge.image(_to_lens(z, z_ref), ctl, target.shape)
+    return (img.astype(jnp.float64) - target) * weight * k, None
 
-    Least squares: c = |J|_F / sqrt(2) (J^T J / c^2 has trace 2); scalar:
-    c = |grad|. One Jacobian (or gradient) evaluation at the stage's start.
+
+@functools.cache
+def _estimating():
+    """The estimating equation of the unbiased refinement, as a JAX function of (z, args) for optimistix.Newton.
+
+    g(z) = J_b^T r_a + J_a^T r_b (internal coordinates, normalised by k), with
+    r_a = I_a - T, r_b = I_b - T two independent renders and J_a, J_b their
+    Jacobians: each residual meets only the other's Jacobian, so E g = 2 J̄^T
+    (E I - T), zero at the noise-free optimum whatever the render noise. Its
+    derivative, returned by the custom JVP, is A = J_a^T J_b + J_b^T J_a (the
+    derivative of g with each Jacobian held fixed), an unbiased estimate of
+    2 J̄^T J̄; unlike J_a^T J_a + J_b^T J_b it carries no noise variance, which
+    would shorten every Newton step. Negative eigenvalues (noise, in a
+    direction the image does not determine) are set to zero, so that the
+    truncated-SVD solve takes no step there.
     """
     import jax
     import jax.numpy as jnp
-    z0 = jnp.asarray(z0, dtype=jnp.float64)
-    if kind == "least_squares":
-        J = jax.jacfwd(fn)(z0)
-        c = jnp.sqrt(jnp.sum(J * J) / 2.0)
-        c = float(c) if float(c) > 0 else 1.0
-        return lambda z, args: (fn(z) / c, None)
-    g = jax.grad(fn)(z0)
-    c = float(jnp.linalg.norm(g))
-    c = c if c > 0 else 1.0
-    return lambda z, args: (fn(z) / c, None)
+    from . import bridge
+
+    def parts(z, args):
+        ctl, z_ref, target, weight, k = args
+        imgs, jacs = bridge.pair_data(_to_lens(z, z_ref), ctl, target.shape)
+        dl = jax.jacfwd(_to_lens)(z, z_ref)  # d lens / d z
+        Jz = jnp.einsum("ihwck,kl->ihwcl", jacs.astype(jnp.float64) * weight[None, ..., None], dl)
+        r = (imgs.astype(jnp.float64) - target[None]) * weight[None]
+        g = (jnp.einsum("hwck,hwc->k", Jz[1], r[0]) + jnp.einsum("hwck,hwc->k", Jz[0], r[1])) * k
+        A = jnp.einsum("hwck,hwcl->kl", Jz[0], Jz[1]) * k
+        lam, vec = jnp.linalg.eigh(A + A.T)
+        return g, (vec * jnp.maximum(lam, 0.0)) @ vec.T
+
+    @jax.custom_jvp
+    def g(z, args):
+        return parts(z, args)[0]
+
+    @g.defjvp
+    def g_jvp(primals, tangents):
+        (z, args), (t, _) = primals, tangents
+        val, A = parts(z, args)
+        return val, A @ t
+
+    def fn(z, args):
+        return g(z, args), None
+    return fn
 
 
-def _solve(name, fn, z0, *, max_steps, rtol, atol, run: _Run, stage: str, coords: Coords, xtol=1e-4):
-    """Manual optimistix stepping, one history entry per iteration. Returns (z, ok, message)."""
+def _loss_corrected(z, args):
+    """mean((I_a - T)(I_b - T)): expectation |E I - T|^2, no variance term."""
+    import jax.numpy as jnp
+    from . import bridge
+    ctl, z_ref, target, weight, k = args
+    imgs = bridge.image_pair(_to_lens(z, z_ref), ctl, target.shape)
+    r = (imgs.astype(jnp.float64) - target[None]) * weight[None]
+    return jnp.sum(r[0] * r[1]) * k, None
+
+
+def _loss_plain(z, args):
+    """mean((I - T)^2) of one render (biased towards less blur at low spp; for comparison)."""
+    import jax.numpy as jnp
+    from . import bridge
+    ctl, z_ref, target, weight, k = args
+    r = (bridge.image(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64) - target) * weight
+    return jnp.sum(r * r) * k, None
+
+
+@functools.cache
+def _jitted_step():
+    """One optimistix step and its termination test, compiled once per (solver, objective, shapes)."""
     import equinox as eqx
+
+    @eqx.filter_jit
+    def step(solver, fn, y, args, state):
+        y, state, _ = solver.step(fn, y, args, {}, state, frozenset())
+        done, result = solver.terminate(fn, y, args, {}, state, frozenset())
+        return y, state, done, result
+    return step
+
+
+_INIT_STATIC: dict = {}
+
+
+def _reuse_static(state, key):
+    """The solver's initial state with the non-array part of the first one built for ``key``.
+
+    optimistix's initial state holds a closure-converted jaxpr that compares by
+    identity, so every fresh ``init`` would miss the jit cache of the step
+    and recompile it; the structure is the same for the same solver, objective
+    and shapes, and reusing the first one's lets every stage share one compiled step.
+    """
+    import equinox as eqx
+    dynamic, static = eqx.partition(state, eqx.is_array)
+    static = _INIT_STATIC.setdefault(key, static)
+    return eqx.combine(dynamic, static)
+
+
+def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, coords: Coords, settled,
+           max_move=None):
+    """Manual optimistix stepping, one history entry per iteration. Returns (z, ok, message).
+
+    ``settled(y_prev, y)`` ends the stage when it returns True: optimistix's own
+    test compares residuals pixel by pixel, which float32 renders never settle
+    to, and a trust-region solver that rejects every step at the float32
+    optimum never tests at all. Four rejected steps in a row end it too.
+    """
     import jax
     import jax.numpy as jnp
     import optimistix as optx
     solver = _optimistix_solver(name, rtol, atol)
+    step = _jitted_step()
     y = jnp.asarray(z0, dtype=jnp.float64)
-    f_struct, aux_struct = jax.eval_shape(lambda y: fn(y, None), y)
-    options, tags = {}, frozenset()
-    state = solver.init(fn, y, None, options, f_struct, aux_struct, tags)
-    step = eqx.filter_jit(lambda y, state: solver.step(fn, y, None, options, state, tags))
-    terminate = eqx.filter_jit(lambda y, state: solver.terminate(fn, y, None, options, state, tags))
+    f_struct, aux_struct = jax.eval_shape(lambda y: fn(y, args), y)
+    state = _reuse_static(solver.init(fn, y, args, {}, f_struct, aux_struct, frozenset()),
+                          (name, rtol, atol, fn, jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), args)))
     result = optx.RESULTS.successful
     done = False
     run.stage, run.iteration = stage, 0
-    still = rejected = 0
+    rejected = 0
     for it in range(max_steps):
         y_prev = np.asarray(y)
-        y, state, _ = step(y, state)
-        if not bool(jnp.all(jnp.isfinite(y))):
+        y, state, done, result = step(solver, fn, y, args, state)
+        y_np = np.asarray(y)
+        if max_move is not None and np.all(np.isfinite(y_np)):
+            # Newton has no damping of its own: a step longer than max_move (internal units)
+            # is shortened to it, so that one noisy Jacobian cannot throw the iterate away.
+            d = float(np.max(np.abs(y_np - y_prev)))
+            if d > max_move:
+                y_np = y_prev + (y_np - y_prev) * (max_move / d)
+                y = jnp.asarray(y_np)
+        if not bool(np.all(np.isfinite(y_np))):
             return y_prev, False, f"{stage}: {name} produced a non-finite iterate (kept the last finite one)"
-        run.step_done(coords.to_lens_np(np.asarray(y)))
-        done, result = terminate(y, state)
-        # optimistix's own test compares residuals pixel by pixel, which float32 renders
-        # never settle to, and a trust-region solver that rejects every step at the float32
-        # optimum never tests at all: the iterate settling (tiny moves twice, or no accepted
-        # move four times in a row) ends the stage as well.
-        moved = float(np.max(np.abs(np.asarray(y) - y_prev)))
-        if moved == 0.0:
-            rejected += 1
-        else:
-            rejected = 0
-            still = still + 1 if moved < xtol else 0
-        if bool(done) or still >= 2 or rejected >= 4:
+        run.step_done(coords.to_lens_np(y_np))
+        rejected = rejected + 1 if np.array_equal(y_np, y_prev) else 0
+        if bool(done) or rejected >= 4 or (rejected == 0 and settled(y_prev, y_np)):
             done, result = True, optx.RESULTS.successful
             break
     if not bool(done):
@@ -407,6 +487,50 @@ def _solve(name, fn, z0, *, max_steps, rtol, atol, run: _Run, stage: str, coords
     if result != optx.RESULTS.successful:
         return np.asarray(y), False, f"{stage}: {name}: {optx.RESULTS[result]}"
     return np.asarray(y), True, f"{stage}: {name} converged in {it + 1} iterations"
+
+
+def _moved_less_than(xtol, times=2):
+    """A ``settled`` test: the iterate moved less than ``xtol`` (internal units) ``times`` steps in a row."""
+    count = [0]
+
+    def settled(y_prev, y):
+        count[0] = count[0] + 1 if float(np.max(np.abs(y - y_prev))) < xtol else 0
+        return count[0] >= times
+    return settled
+
+
+def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0):
+    """A ``settled`` test for the paired Newton stages, from the sandwich covariance of the last evaluation.
+
+    Settled when the last step moved both parameters by less than ``frac`` of
+    their standard errors, or when the last ``window`` iterates stay within
+    ``band`` standard errors: with fixed seeds the render is piecewise constant
+    in the lens (samples cross silhouettes), and Newton may circle its root
+    within the noise instead of landing on it; the mean of those iterates
+    (internal units) is then left in ``settled.mean`` as the stage's result.
+    """
+    seen, seen_z = [], []
+
+    def settled(y_prev, y):
+        a, b = np.array(coords.to_lens_np(y_prev)), np.array(coords.to_lens_np(y))
+        seen.append(b)
+        seen_z.append(np.asarray(y, dtype=np.float64))
+        if float(np.max(np.abs(y - y_prev))) < xtol:
+            return True
+        if run.last is None or run.last[0] != "pair" or run.last[3] is None:
+            return False
+        _, _, imgs, jacs = run.last
+        cov, _ = covariance_pair(jacs, imgs, level.target, level.weight)
+        se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(2, np.inf)
+        if np.all(np.abs(b - a) < frac * se):
+            return True
+        recent = np.array(seen[-window:])
+        if len(recent) == window and bool(np.all(np.ptp(recent, axis=0) < band * se)):
+            settled.mean = np.mean(seen_z[-window:], axis=0)
+            return True
+        return False
+    settled.mean = None
+    return settled
 
 
 def _check_target(scene, target, mask, warnings):
@@ -541,7 +665,28 @@ def covariance(jac: np.ndarray, resid: np.ndarray, weight: np.ndarray, jac2: np.
         A = np.einsum("hwck,hwcl->kl", J, J2)
         A = 0.5 * (A + A.T)
     g = _cluster_sums(np.einsum("hwck,hwc->hwk", J, r))
-    B = g.T @ g
+    return _sandwich(A, g.T @ g)
+
+
+def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray):
+    """Sandwich covariance for the paired estimating equation J_b^T r_a + J_a^T r_b = 0.
+
+    ``jacs`` (2, H, W, C, 2) and ``imgs`` (2, H, W, C) from two independent
+    renders a, b at one lens. The bread J_a^T J_b + J_b^T J_a is the derivative
+    of the estimating function and, the two Jacobians being independent, an
+    unbiased estimate of 2 J̄^T J̄; the meat sums the estimating function over
+    pixel clusters. Returns (cov, gram) with gram = sym(J_a^T J_b), an unbiased J̄^T J̄.
+    """
+    w = weight
+    Ja, Jb = (jacs[i].astype(np.float64) * w[..., None] for i in (0, 1))
+    ra, rb = ((imgs[i].astype(np.float64) - target) * w for i in (0, 1))
+    gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
+    gram = 0.5 * (gram + gram.T)
+    g = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) + np.einsum("hwck,hwc->hwk", Ja, rb))
+    return _sandwich(2.0 * gram, g.T @ g), gram
+
+
+def _sandwich(A, B):
     with np.errstate(all="ignore"):
         try:
             Ai = np.linalg.inv(A)
@@ -570,12 +715,16 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
     lights, pose and fov known); ``target``: linear (H, W, C) image of the
     film's size; ``init``: (focus_dist, defocus_angle) or None for the blind
     search; ``spp``: samples per pixel of the final stage (default: the scene's
-    sampler, at least 64); ``solver``: one of :data:`SOLVERS`; ``mask``:
-    optional (H, W) boolean of pixels to use; ``seed``: base Monte Carlo seed
-    (runs are deterministic given it); ``edges``: passed to the Jacobian;
-    ``unbiased=False`` turns the noise-bias corrections off (plain L2 with
-    the exact derivative of the noisy render, no decorrelated polish), for
-    comparison only. Raises ValueError on bad input before any rendering.
+    sampler, at least 64); ``solver``: one of :data:`SOLVERS` -- the
+    least-squares solvers (Levenberg-Marquardt, Gauss-Newton) run the coarse
+    stage and are the fallback of the Newton refinement on the unbiased
+    estimating equation; BFGS and Nelder-Mead run every stage on the
+    noise-corrected loss; ``mask``: optional (H, W) boolean of pixels to use;
+    ``seed``: base Monte Carlo seed (runs are deterministic given it);
+    ``edges``: passed to the Jacobian; ``unbiased=False`` turns the
+    noise-bias corrections off (``solver`` on plain L2 with the exact
+    derivative of the noisy render at every stage), for comparison only.
+    Raises ValueError on bad input before any rendering.
     """
     from .render import get_lens, sensor_of
     if solver not in SOLVERS:
@@ -609,27 +758,25 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
             candidates = _blind_search(coarse, coords, (z_lo, z_hi), blind_spp, seed, run, integrator)
         else:
             candidates = [coords.to_internal(*init)]
+        stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, seed=seed, solver=solver,
+                         unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol,
+                         scale=_scale(coarse, candidates[0], coords, blind_spp * 2, seed, run, integrator, edges))
 
-        # Stage A: each candidate refined at the coarse level. None is dropped there: at reduced
-        # resolution the occlusion edges that tell a twin from the truth are blurred away
+        # Stage A: each candidate refined at the coarse level (exact derivative of a common-random-
+        # numbers objective: biased towards less blur at this spp, but only the basin matters
+        # here). Candidates that end in one basin are merged; none is dropped for its loss: at
+        # reduced resolution the occlusion edges that tell a twin from the truth are blurred away
         # (box_wall at (8, 2): the coarse level preferred the twin at 17, 0.55 by > 3 standard
         # errors; full resolution picks the truth).
-        spp_a = max(4, spp // 4)
         if coarse.factor > 1:
-            zs = []
-            for ci, z in enumerate(candidates):
-                z, _, _ = _stage(coarse, z, solver, blind_spp * 2, seed, 10 + ci, run, coords, integrator, edges,
-                                 max_steps, 1e-3, atol, f"coarse{ci}", unbiased=unbiased)
-                zs.append(z)
-            candidates = zs
-        # Stage B: the surviving candidates at full resolution and spp/4; the better is kept.
-        zs = []
-        for ci, z in enumerate(candidates):
-            z, ok, msg = _stage(full, z, solver, spp_a, seed, 20 + ci, run, coords, integrator, edges,
-                                max_steps, rtol, atol, f"refine{ci}", unbiased=unbiased)
-            zs.append(z)
-        ranked = _rank(full, zs, spp_a * 2, seed, 30, coords, integrator, run, keep_within=math.inf)
-        if len(ranked) > 1:
+            zs = [stages.local(coarse, z, blind_spp * 2, 10 + ci, f"coarse{ci}", rtol=1e-3, max_steps=min(max_steps, 12),
+                               settled=_moved_less_than(3e-3, times=1))[0] for ci, z in enumerate(candidates)]
+            candidates = _merge_basins(coarse, zs, blind_spp * 2, seed, coords, integrator, run)
+        # Stage B: the candidates at full resolution and spp/4, with common seeds; the better kept.
+        spp_b = max(8, spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
+        zs = [stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=0.5)[0] for ci, z in enumerate(candidates)]
+        if len(zs) > 1:
+            ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run, keep_within=math.inf)
             (l0, z0_, t0_), (l1, z1_, t1_) = ranked[0], ranked[1]
             d = t1_ - t0_
             se = math.sqrt(float(np.sum(_cluster_sums(d[..., None]) ** 2))) / full.n_used
@@ -640,39 +787,37 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
                 warnings.append(f"ambiguous: a second solution focus_dist={a1_[0]:.4g}, defocus_angle={a1_[1]:.4g} "
                                 f"fits within noise ({gap:.1f} standard errors worse); "
                                 f"the twin on the other side of a depth is not ruled out by this image")
-        z = ranked[0][1]
+            zs = [ranked[0][1]]
+        z = zs[0]
 
-        # Stage C: the final spp with fresh seeds. Least squares ends with decorrelated
-        # Gauss-Newton (unbiased fixed point); the scalar minimisers with the corrected loss.
-        final_solver = "gauss-newton" if (solver in ("levenberg-marquardt", "gauss-newton") and unbiased) else solver
-        zf, ok, msg = _stage(full, z, final_solver, spp, seed, 40, run, coords, integrator, edges, max_steps, rtol,
-                             atol, "final", unbiased=unbiased)
-        if not ok and final_solver != solver:  # undamped Gauss-Newton ran off: fall back to the damped solver
-            zf, ok, msg2 = _stage(full, z, solver, spp, seed, 41, run, coords, integrator, edges, max_steps, rtol,
-                                  atol, "final-damped", unbiased=unbiased)
-            msg = f"{msg}; {msg2}"
-        z = zf
+        # Stage C: the final spp with fresh seeds (for least squares: two renders of spp each), until
+        # a step moves less than a tenth of a standard error.
+        z, ok, msg = stages.refine(full, z, spp, 40, "final", frac=0.1, each=spp)
         lens = coords.to_lens_np(z)
-
-        # Uncertainty at the optimum, from independent samples.
-        from .render import jacobian, render
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
-        kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
-        if edges is not True:
-            kw["edges"] = edges
-        _, jac = jacobian(scene, seed=_seeds(seed, 50), **kw)
-        _, jac2 = jacobian(scene, seed=_seeds(seed, 52), **kw)
-        resid = render(scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
-                       integrator=integrator) - target
-        run.renders += 3
-        cov = covariance(jac.astype(np.float64), resid, weight, jac2.astype(np.float64))
+        # Uncertainty at the optimum, from independent samples: the paired stage's last
+        # evaluation carries them; otherwise two Jacobians and a residual at fresh seeds.
+        cov = gram = None
+        if stages.paired and run.last is not None and run.last[0] == "pair" and run.last[3] is not None:
+            _, _, imgs, jacs = run.last
+            cov, gram = covariance_pair(jacs, imgs, target, weight)
+        if cov is None:  # uncertainty from two Jacobians and a residual at fresh seeds
+            from .render import jacobian, render
+            kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
+            if edges is not True:
+                kw["edges"] = edges
+            _, jac = jacobian(scene, seed=_seeds(seed, 50), **kw)
+            _, jac2 = jacobian(scene, seed=_seeds(seed, 52), **kw)
+            resid = render(scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
+                           integrator=integrator) - target
+            run.renders += 3
+            cov = covariance(jac.astype(np.float64), resid, weight, jac2.astype(np.float64))
+            gram = np.einsum("hwck,hwcl->kl", jac * weight[..., None], jac2 * weight[..., None])
+            gram = 0.5 * (gram + gram.T)
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
-        gram = np.einsum("hwck,hwcl->kl", jac * weight[..., None], jac2 * weight[..., None])
-        _identifiability(scene, lens, se, cov, 0.5 * (gram + gram.T), depths, warnings)
-        converged = bool(ok and all(math.isfinite(x) for x in lens))
-        if not all(math.isfinite(x) for x in lens):
-            msg += "; non-finite estimate"
+        _identifiability(scene, lens, se, cov, gram, depths, warnings)
+        converged = bool(ok)
         message = f"{msg}; rendered with {integrator_note}"
     finally:
         run.bar.close()
@@ -683,22 +828,147 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
                      history=run.history, renders=run.renders, wall_time_s=time.perf_counter() - run.t0)
 
 
-def _stage(level, z, solver, spp, seed, k, run, coords, integrator, edges, max_steps, rtol, atol, name,
-           unbiased=True):
-    """One solver run at one level and spp, with its own pair of seeds (common random numbers within).
+def _merge_basins(level, zs, spp, seed, coords, integrator, run):
+    """Candidates with no loss barrier between them are one basin: keep the better of each such pair.
 
-    Levenberg-Marquardt and the scalar minimisers see a consistent objective
-    (its exact derivative); Gauss-Newton uses the decorrelated Jacobian.
+    The coarse loss (common random numbers) at the midpoint of two candidates
+    (internal coordinates) is compared with theirs: a twin across a depth has a
+    clear barrier between, two ends of one flat valley have none. Three coarse
+    renders per pair.
     """
-    kind = "least_squares" if solver in ("levenberg-marquardt", "gauss-newton") else "scalar"
-    seeds = (_seeds(seed, 2 * k), _seeds(seed, 2 * k + 1))
-    run.stage, run.iteration = name, 0
-    fn = _objective(level, coords, kind, spp, seeds, run, integrator, edges,
-                    decorrelated=unbiased and solver == "gauss-newton", corrected=unbiased)
-    fn = fn if solver == "nelder-mead" else _scaled(fn, z, kind)
-    if solver == "nelder-mead":
-        fn = (lambda f: (lambda z, args: (f(z), None)))(fn)
-    return _solve(solver, fn, z, max_steps=max_steps, rtol=rtol, atol=atol, run=run, stage=name, coords=coords)
+    from .render import render
+    s = _seeds(seed, 3)
+
+    def loss(z):
+        f, a = coords.to_lens_np(z)
+        r = (render(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=s, integrator=integrator)
+             - level.target) * level.weight
+        run.renders += 1
+        run.log("render", (f, a), float(np.sum(r * r) / level.n_used))
+        return run.history[-1]["loss"]
+
+    run.stage = "merge"
+    kept = []  # [(loss, z)]
+    for z in zs:
+        lz = loss(z)
+        for i, (lk, zk) in enumerate(kept):
+            if loss(0.5 * (np.asarray(z) + np.asarray(zk))) <= max(lz, lk):
+                if lz < lk:
+                    kept[i] = (lz, z)
+                break
+        else:
+            kept.append((lz, z))
+    return [z for _, z in kept]
+
+
+def _scale(level, z, coords, spp, seed, run, integrator, edges):
+    """The residual's Gauss-Newton scale c = |J_z|_F / sqrt(2) (normalised per pixel) at ``z``.
+
+    Residuals are divided by c (and losses by c^2) so that solver damping and
+    tolerances are scale-free; one Jacobian at the coarse level, shared by all stages.
+    """
+    from .render import jacobian
+    f, a = coords.to_lens_np(z)
+    kw = {} if edges is True else {"edges": edges}
+    _, jac = jacobian(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=_seeds(seed, 1),
+                      integrator=integrator, **kw)
+    run.renders += 1
+    Jz = np.einsum("hwck,kl->hwcl", jac.astype(np.float64) * level.weight[..., None], coords.dlens_dz(z))
+    c = math.sqrt(float(np.sum(Jz * Jz)) / level.n_used / 2.0)
+    return c if c > 0 and math.isfinite(c) else 1.0
+
+
+@dataclass
+class _Stages:
+    """The solver runs of one fit: a local solve, and the unbiased refinement at full resolution."""
+
+    run: _Run
+    coords: Coords
+    integrator: object
+    edges: object
+    seed: int
+    solver: str
+    unbiased: bool
+    max_steps: int
+    rtol: float
+    atol: float
+    scale: float
+
+    #: Longest Newton step (internal units: relative inverse focus, log tan(angle/2)).
+    MAX_MOVE = 0.5
+
+    @property
+    def least_squares(self) -> bool:
+        return self.solver in ("levenberg-marquardt", "gauss-newton")
+
+    @property
+    def paired(self) -> bool:
+        """Refinement by Gauss-Newton on the paired residual (least-squares solvers, noise correction on)."""
+        return self.least_squares and self.unbiased
+
+    def _args(self, level, ctl, k):
+        import jax.numpy as jnp
+        return (jnp.asarray(ctl), jnp.asarray(self.coords.z_ref), jnp.asarray(level.target),
+                jnp.asarray(level.weight), jnp.asarray(k))
+
+    def _renderer(self, level):
+        from .bridge import Renderer
+        return Renderer(level.scene, integrator=self.integrator, edges=self.edges, counter=self.run.counter(level))
+
+    def local(self, level, z, spp, k, name, *, rtol=None, settled=None, solver=None, max_steps=None):
+        """The chosen solver on a deterministic objective (common random numbers within the stage).
+
+        Least squares: one render and its exact derivative. Scalar minimisers:
+        the corrected loss of two half-spp renders (or the plain loss with
+        ``unbiased=False``).
+        """
+        solver = solver or self.solver
+        seeds = (_seeds(self.seed, 2 * k), _seeds(self.seed, 2 * k + 1))
+        r = self._renderer(level)
+        n = level.n_used
+        if solver in ("levenberg-marquardt", "gauss-newton"):
+            fn, args = _residual_single, self._args(level, r.ctl(seeds[0], seeds[0], spp), 1 / math.sqrt(n) / self.scale)
+        else:
+            c2 = 1.0 if solver == "nelder-mead" else self.scale ** 2
+            if self.unbiased:
+                fn, args = _loss_corrected, self._args(level, r.ctl(seeds[0], seeds[1], max(1, spp // 2)), 1 / n / c2)
+            else:
+                fn, args = _loss_plain, self._args(level, r.ctl(seeds[0], seeds[0], spp), 1 / n / c2)
+        settled = settled or _moved_less_than(1e-4)
+        return _solve(solver, fn, z, args, max_steps=max_steps or self.max_steps, rtol=rtol or self.rtol, atol=self.atol,
+                      run=self.run, stage=name, coords=self.coords, settled=settled)
+
+    def refine(self, level, z, spp, k, name, *, frac, each=None):
+        """Unbiased refinement at ``spp``, ending when a step moves less than ``frac`` standard errors.
+
+        Least-squares solvers: Newton's method (optimistix.Newton) on the
+        estimating equation of :func:`_estimating` (two independent renders of
+        ``each`` spp, default spp/2, each residual with the other's Jacobian:
+        unbiased root),
+        falling back to Levenberg-Marquardt if it runs off. Scalar minimisers,
+        and ``unbiased=False``: :meth:`local`.
+        """
+        if not self.paired:
+            return self.local(level, z, spp, k, name)
+        seeds = (_seeds(self.seed, 2 * k), _seeds(self.seed, 2 * k + 1))
+        r = self._renderer(level)
+        args = self._args(level, r.ctl(seeds[0], seeds[1], each or max(1, spp // 2)), 1 / (level.n_used * self.scale ** 2))
+        def newton(z0, stage):
+            settled = _within_noise(self.run, level, self.coords, frac)
+            zr, ok, msg = _solve("newton", _estimating(), z0, args, max_steps=min(self.max_steps, 12), rtol=self.rtol,
+                                 atol=self.atol, run=self.run, stage=stage, coords=self.coords,
+                                 max_move=self.MAX_MOVE, settled=settled)
+            if ok and settled.mean is not None:
+                return settled.mean, ok, f"{msg} (circling within the noise: the mean of its last iterates)"
+            return zr, ok, msg
+        zr, ok, msg = newton(z, name)
+        if ok:
+            return zr, ok, msg
+        # Newton ran off: Levenberg-Marquardt (damped, but on the biased plain loss) finds the
+        # basin again, and Newton from there the unbiased root.
+        z2, _, msg2 = self.local(level, z, spp, k + 1, f"{name}-damped", solver="levenberg-marquardt")
+        z3, ok3, msg3 = newton(z2, f"{name}-again")
+        return (z3, ok3, f"{msg}; {msg2}; {msg3}") if ok3 else (z2, False, f"{msg}; {msg2}; {msg3}")
 
 
 def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=12, n_v=8):
