@@ -27,6 +27,10 @@ import sys
 import time
 
 
+#: A lens per example, inside its depth range (the first pair of scripts/fit_accuracy.py's runs).
+TRUTHS = {"tilted_plane": (3.5, 2.5), "spheres": (6.5, 3.0), "box_wall": (8.0, 2.0)}
+
+
 def _err(params, truth):
     return max(abs(params[0] / truth[0] - 1), abs(params[1] / truth[1] - 1))
 
@@ -47,7 +51,7 @@ def time_to_error(history, truth, tol, t_end):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", nargs="*", default=["tilted_plane"])
-    ap.add_argument("--truth", default="3.5,2.5")
+    ap.add_argument("--truth", default=None, help="focus_dist,defocus_angle (default: per scene, TRUTHS)")
     ap.add_argument("--width", type=int, default=None, help="film width (default: the example's)")
     ap.add_argument("--height", type=int, default=None, help="film height (default: the example's)")
     ap.add_argument("--spp", type=int, default=None, help="final spp of the fits (default: the example's sampler)")
@@ -64,10 +68,10 @@ def main(argv=None):
     from thinlens.cli import parse_pair
     from thinlens.scenes import builtin_twin, example_path
 
-    truth = parse_pair(args.truth, "--truth")
-    init = (truth[0] * (1 + args.init_offset), truth[1] * (1 - args.init_offset))
     rows = []
     for name in args.scenes:
+        truth = parse_pair(args.truth, "--truth") if args.truth else TRUTHS.get(name, (3.5, 2.5))
+        init = (truth[0] * (1 + args.init_offset), truth[1] * (1 - args.init_offset))
         over = {k: v for k, v in (("width", args.width), ("height", args.height), ("spp", args.spp)) if v}
         scene = tl.load_scene(example_path(name), **over)
         spp = int(tl.sensor_of(scene).sampler().sample_count()) if args.spp is None else args.spp
@@ -104,13 +108,13 @@ def main(argv=None):
             print(f"  {method:14s} final error {100 * err:.2f}%, {r.wall_time_s:.1f} s, "
                   f"reaches {100 * tol:.2f}% at {'never' if t is None else f'{t:.1f} s = {t / t_render:.0f} RE'}",
                   flush=True)
-        rows.append((name, f"{w}x{h}, {spp} spp", t_render, blinds, reach, tol))
+        rows.append((name, f"{w}x{h}, {spp} spp, truth {truth[0]:g}, {truth[1]:g}", t_render, blinds, reach, tol, truth))
 
     print()
     print("| scene | settings | blind fit (RE): first / again | error | to reach tol: thinlens | Adam | Nelder–Mead "
           "| Adam / thinlens | NM / thinlens |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for name, settings, t_render, blinds, reach, tol in rows:
+    for name, settings, t_render, blinds, reach, tol, truth in rows:
         re = {k: (None if v is None else v / t_render) for k, v in reach.items()}
         fmt = lambda x: "never" if x is None else f"{x:.0f}"  # noqa: E731
         ratio = lambda k: ("inf" if re[k] is None else f"{re[k] / re['thinlens (LM)']:.1f}")  # noqa: E731

@@ -10,9 +10,10 @@ thinlens at --target-spp, seed k), fit each (from a start near the truth, at
 - the spread (standard deviation) of the estimates against the mean reported
   stderr;
 - the Cramér–Rao bound sigma^2 (J^T J)^-1 with J the noise-free Jacobian at the
-  truth (rendered at --ref-spp) and sigma^2 the per-pixel variance of
-  (fit render - target) at the truth; the ratio spread / CRLB (>= 1; 1 is an
-  efficient estimator for white noise).
+  truth (rendered at --ref-spp) and sigma^2 the per-pixel variance of the fit's
+  final residual at the truth (the mean of its two independent --spp renders,
+  minus the target); the ratio spread / CRLB (>= 1; 1 is an efficient
+  estimator for white noise).
 
     python scripts/coverage.py [--draws 20] [--width 64 --height 48] [--spp 64] [--target-spp 64]
 """
@@ -56,7 +57,8 @@ def main(argv=None):
         r = tl.fit(scene, target, init=init, spp=args.spp, solver=args.solver, seed=20_000 + k, progress=False)
         est.append((r.focus_dist, r.defocus_angle))
         se.append((r.focus_dist_stderr, r.defocus_angle_stderr))
-        at_truth = tl.render(scene, focus_dist=truth[0], defocus_angle=truth[1], spp=args.spp, seed=30_000 + k)
+        at_truth = 0.5 * sum(tl.render(scene, focus_dist=truth[0], defocus_angle=truth[1], spp=args.spp,
+                                       seed=30_000 + 2 * k + j).astype(np.float64) for j in (0, 1))
         sig2.append(float(np.mean((at_truth - target) ** 2)))
         print(f"  draw {k:2d}: focus_dist {r.focus_dist:.4f} ± {r.focus_dist_stderr:.4f}, "
               f"defocus_angle {r.defocus_angle:.4f} ± {r.defocus_angle_stderr:.4f}"

@@ -105,3 +105,24 @@ def test_result_fields_and_history(small, tmp_path):
                        "message", "warnings", "history", "renders", "wall_time_s"]
     assert d["renders"] == r.renders > 0 and d["history"][-1]["renders"] <= r.renders
     assert {"stage", "iteration", "kind", "params", "loss", "renders", "wall_time"} <= set(d["history"][0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,truth", [("spheres", (4.0, 2.0)), ("box_wall", (8.0, 2.0))])
+def test_blind_fit_on_occlusion_scenes(name, truth):
+    """Blind fits where occlusion edges carry the signal (spheres over a ground; a box before a wall).
+
+    At this size (128x96, 256 spp) the estimate's own spread is a few tenths
+    of a percent (the README's full-size runs meet 0.5%); the test asks for
+    what the fit reports: converged, the truth within 4 of its standard
+    errors, and standard errors small enough (< 0.6%) for that to mean
+    something. box_wall at (8, 2) has a twin near (17, 0.55) across the box's
+    depth: the blind search must not end there.
+    """
+    scene = tl.load_scene(example_path(name), width=128, height=96, spp=256)
+    target = builtin_target(scene, *truth)
+    r = tl.fit(scene, target, spp=256, progress=False)
+    assert r.converged, r.message
+    for v, se, t in ((r.focus_dist, r.focus_dist_stderr, truth[0]), (r.defocus_angle, r.defocus_angle_stderr, truth[1])):
+        assert se < 0.006 * t, r.summary()
+        assert abs(v - t) < 4 * se, r.summary()

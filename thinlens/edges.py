@@ -411,6 +411,34 @@ def _edge_samples(cv, cam, elems, n, rng):
     return dict(o=o[keep], s_pix=s_pix[keep], n=nrm[keep], g=g[keep])
 
 
+def _bucket(n: int) -> int:
+    """n rounded up to one of four sizes per octave (at least 1024).
+
+    Mitsuba's sampler bakes the wavefront size into the kernel: with a size of
+    its own for every call (the number of edge samples varies), the radiance
+    kernel would be compiled anew each time (~0.5 s); padded to these sizes it
+    is compiled once per bucket.
+    """
+    if n <= 1024:
+        return 1024
+    step = 1 << (int(n).bit_length() - 3)
+    return -(-int(n) // step) * step
+
+
+def _jit_float(x: np.ndarray):
+    """A Dr.Jit Float from a 1-D numpy array, via a 64-byte aligned copy.
+
+    Dr.Jit compiles a load from an unaligned array differently from an aligned
+    one: numpy's own alignment (which varies between allocations) would make a
+    new kernel (a cache miss, ~0.5 s) whenever it changes.
+    """
+    buf = np.empty(x.size + 16, np.float32)
+    off = (-buf.ctypes.data % 64) // 4
+    out = buf[off: off + x.size]
+    out[:] = x
+    return mi.Float(out)
+
+
 def _radiance(scene, sensor, integrator, cam, o, s_pix, seed):
     """Radiance of the camera rays from lens points o (camera space) through film points s_pix."""
     n = len(o)
@@ -419,14 +447,17 @@ def _radiance(scene, sensor, integrator, cam, o, s_pix, seed):
     q = np.concatenate([cam.f * P, np.full((n, 1), cam.f)], axis=1)
     d = q - o
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    lens_p = mi.Point3f(*[mi.Float(np.ascontiguousarray(o[:, i], np.float32)) for i in range(3)])
-    dv = mi.Vector3f(*[mi.Float(np.ascontiguousarray(d[:, i], np.float32)) for i in range(3)])
+    m = _bucket(n)  # padded with copies of the first ray, whose results are dropped
+    pad = np.zeros(m - n, dtype=np.int64)
+    o, d = np.concatenate([o, o[pad]]), np.concatenate([d, d[pad]])
+    lens_p = mi.Point3f(*[_jit_float(o[:, i]) for i in range(3)])
+    dv = mi.Vector3f(*[_jit_float(d[:, i]) for i in range(3)])
     sampler = mi.load_dict({"type": "independent", "sample_count": 1})
-    sampler.seed(int(seed), n)
-    wav, _ = sensor.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f, n), sampler.next_1d(), True)
+    sampler.seed(dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF), m)  # opaque: one kernel for every seed
+    wav, _ = sensor.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f, m), sampler.next_1d(), True)
     ray = sensor._world_ray(lens_p, dv, mi.Float(0.0), wav)
     spec, _, _ = integrator.sample(scene, sampler, mi.RayDifferential3f(ray), None, True)
-    return np.array(spec, dtype=np.float64).T
+    return np.array(spec, dtype=np.float64).T[:n]
 
 
 def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, spp=DEFAULT_EDGE_SPP,

@@ -972,7 +972,7 @@ class _Stages:
 
 
 def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=12, n_v=8):
-    """Grid over scaled inverse focus and log tan(angle/2) at the coarse level; the two best basins.
+    """Grid over scaled inverse focus and log tan(angle/2) at the coarse level; up to three starts.
 
     One render per grid point with common random numbers (plain L2: its noise
     bias towards less blur is far smaller than the grid spacing; the
@@ -999,20 +999,29 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=12
             run.renders += 1
             run.iteration = i * n_v + j
             run.log("render", (f, a), L[i, j])
-    # local minima over the 8-neighbourhood, best first
-    mins = []
-    for i in range(n_s):
-        for j in range(n_v):
-            nb = L[max(0, i - 1): i + 2, max(0, j - 1): j + 2]
-            if L[i, j] <= nb.min():
-                mins.append((L[i, j], i, j))
-    mins.sort()
-    chosen = [mins[0]]
-    for m in mins[1:]:
-        if all(abs(m[1] - c[1]) >= 2 for c in chosen):
-            chosen.append(m)
+    return [np.array([s_grid[i], v_grid[j]]) for i, j in _grid_candidates(L)]
+
+
+def _grid_candidates(L: np.ndarray, most: int = 3, within: float = 1.5, pinhole_like: float = 0.98):
+    """Grid points (i over focus, j over aperture) to start from: best first, focus rows >= 2 apart.
+
+    A twin's basin and the truth's can merge into one valley on a coarse grid
+    (box_wall at (8, 2): the truth is a shoulder of the twin's valley, no
+    local minimum), so the starts are the best points of distinct focus rows,
+    not local minima. Left out: points more than ``within`` times the best
+    loss, and points no better than the smallest aperture of their row (the
+    flat no-blur plateau, where a minimum is only noise).
+    """
+    order = sorted(((L[i, j], i, j) for i in range(L.shape[0]) for j in range(L.shape[1])))
+    best = order[0][0]
+    chosen = [order[0][1:]]
+    for l, i, j in order[1:]:
+        if len(chosen) >= most or l > within * best:
             break
-    return [np.array([s_grid[i], v_grid[j]]) for _, i, j in chosen]
+        if l >= pinhole_like * L[i, 0] or any(abs(i - c[0]) < 2 for c in chosen):
+            continue
+        chosen.append((i, j))
+    return chosen
 
 
 def _identifiability(scene, lens, se, cov, gram, depths, warnings):

@@ -277,7 +277,7 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
             sampler.set_sample_count(n_spp)
             sampler.set_samples_per_wavefront(n_spp)
             n = W * H * n_spp
-            sampler.seed(int(seed), n)
+            sampler.seed(dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF), n)  # opaque: one kernel for every seed
             idx = dr.arange(mi.UInt32, n) // n_spp
             py = idx // W
             px = idx - py * W
