@@ -359,9 +359,9 @@ def _estimating():
     derivative, returned by the custom JVP, is A = J_a^T J_b + J_b^T J_a (the
     derivative of g with each Jacobian held fixed), an unbiased estimate of
     2 J̄^T J̄; unlike J_a^T J_a + J_b^T J_b it carries no noise variance, which
-    would shorten every Newton step. Negative eigenvalues (noise, in a
-    direction the image does not determine) are set to zero, so that the
-    truncated-SVD solve takes no step there.
+    would shorten every Newton step. Where the Jacobians' noise makes it
+    indefinite (a weak direction, noisy edge samples), the Gram matrix of the
+    mean Jacobian (J_a + J_b)/2 is used instead (positive, slightly too large).
     """
     import jax
     import jax.numpy as jnp
@@ -371,12 +371,16 @@ def _estimating():
         ctl, z_ref, target, weight, k = args
         imgs, jacs = bridge.pair_data(_to_lens(z, z_ref), ctl, target.shape)
         dl = jax.jacfwd(_to_lens)(z, z_ref)  # d lens / d z
-        Jz = jnp.einsum("ihwck,kl->ihwcl", jacs.astype(jnp.float64) * weight[None, ..., None], dl)
+        jacs = jacs.astype(jnp.float64) * weight[None, ..., None]
+        cap = CAP * jnp.quantile(jnp.abs(jacs).reshape(-1, 2), CAP_QUANTILE, axis=0)
+        Jz = jnp.einsum("ihwck,kl->ihwcl", jnp.clip(jacs, -cap, cap), dl)
         r = (imgs.astype(jnp.float64) - target[None]) * weight[None]
         g = (jnp.einsum("hwck,hwc->k", Jz[1], r[0]) + jnp.einsum("hwck,hwc->k", Jz[0], r[1])) * k
         A = jnp.einsum("hwck,hwcl->kl", Jz[0], Jz[1]) * k
-        lam, vec = jnp.linalg.eigh(A + A.T)
-        return g, (vec * jnp.maximum(lam, 0.0)) @ vec.T
+        A = A + A.T
+        Jm = 0.5 * (Jz[0] + Jz[1])
+        M = 2.0 * jnp.einsum("hwck,hwcl->kl", Jm, Jm) * k
+        return g, jnp.where(jnp.linalg.eigvalsh(A)[0] > 0, A, M)
 
     @jax.custom_jvp
     def g(z, args):
@@ -668,20 +672,38 @@ def covariance(jac: np.ndarray, resid: np.ndarray, weight: np.ndarray, jac2: np.
     return _sandwich(A, g.T @ g)
 
 
+#: Jacobian entries beyond CAP times their CAP_QUANTILE quantile (per parameter, over pixels) are clipped
+#: in the estimating equation: the edge term's rare heavy samples (a few pixels at 1e3 times the
+#: typical derivative) would otherwise rule Newton's matrix and the covariance. The root stays
+#: unbiased: any Jacobian independent of the residual it meets gives E g = 0 at the optimum.
+CAP, CAP_QUANTILE = 10.0, 0.99
+
+
+def _capped(jacs: np.ndarray) -> np.ndarray:
+    """``jacs`` (..., 2) clipped per parameter at CAP times the CAP_QUANTILE quantile of |jacs|."""
+    cap = CAP * np.quantile(np.abs(jacs).reshape(-1, 2), CAP_QUANTILE, axis=0)
+    return np.clip(jacs, -cap, cap)
+
+
 def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray):
     """Sandwich covariance for the paired estimating equation J_b^T r_a + J_a^T r_b = 0.
 
     ``jacs`` (2, H, W, C, 2) and ``imgs`` (2, H, W, C) from two independent
     renders a, b at one lens. The bread J_a^T J_b + J_b^T J_a is the derivative
     of the estimating function and, the two Jacobians being independent, an
-    unbiased estimate of 2 J̄^T J̄; the meat sums the estimating function over
-    pixel clusters. Returns (cov, gram) with gram = sym(J_a^T J_b), an unbiased J̄^T J̄.
+    unbiased estimate of 2 J̄^T J̄ (when the Jacobians' noise makes it
+    indefinite, the Gram matrix of their mean, slightly too large); the meat
+    sums the estimating function over pixel clusters. Returns (cov, gram) with
+    gram = sym(J_a^T J_b), an unbiased J̄^T J̄.
     """
     w = weight
-    Ja, Jb = (jacs[i].astype(np.float64) * w[..., None] for i in (0, 1))
+    Ja, Jb = _capped(np.stack([jacs[i].astype(np.float64) * w[..., None] for i in (0, 1)]))
     ra, rb = ((imgs[i].astype(np.float64) - target) * w for i in (0, 1))
     gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
     gram = 0.5 * (gram + gram.T)
+    if np.linalg.eigvalsh(gram)[0] <= 0:  # indefinite by the Jacobians' noise: the mean Jacobian's Gram
+        Jm = 0.5 * (Ja + Jb)
+        gram = np.einsum("hwck,hwcl->kl", Jm, Jm)
     g = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) + np.einsum("hwck,hwc->hwk", Ja, rb))
     return _sandwich(2.0 * gram, g.T @ g), gram
 
@@ -792,7 +814,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
 
         # Stage C: the final spp with fresh seeds (for least squares: two renders of spp each), until
         # a step moves less than a tenth of a standard error.
-        z, ok, msg = stages.refine(full, z, spp, 40, "final", frac=0.1, each=spp)
+        z, ok, msg = stages.refine(full, z, spp, 40, "final", frac=0.25, each=spp)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
