@@ -359,9 +359,10 @@ def _estimating():
     derivative, returned by the custom JVP, is A = J_a^T J_b + J_b^T J_a (the
     derivative of g with each Jacobian held fixed), an unbiased estimate of
     2 J̄^T J̄; unlike J_a^T J_a + J_b^T J_b it carries no noise variance, which
-    would shorten every Newton step. Where the Jacobians' noise makes it
-    indefinite (a weak direction, noisy edge samples), the Gram matrix of the
-    mean Jacobian (J_a + J_b)/2 is used instead (positive, slightly too large).
+    would shorten every Newton step. Negative eigenvalues (noise, in a
+    direction the image does not determine) are set to zero, so that the
+    truncated-SVD solve takes no step there. Jacobian entries are clipped
+    first (see CAP).
     """
     import jax
     import jax.numpy as jnp
@@ -377,10 +378,8 @@ def _estimating():
         r = (imgs.astype(jnp.float64) - target[None]) * weight[None]
         g = (jnp.einsum("hwck,hwc->k", Jz[1], r[0]) + jnp.einsum("hwck,hwc->k", Jz[0], r[1])) * k
         A = jnp.einsum("hwck,hwcl->kl", Jz[0], Jz[1]) * k
-        A = A + A.T
-        Jm = 0.5 * (Jz[0] + Jz[1])
-        M = 2.0 * jnp.einsum("hwck,hwcl->kl", Jm, Jm) * k
-        return g, jnp.where(jnp.linalg.eigvalsh(A)[0] > 0, A, M)
+        lam, vec = jnp.linalg.eigh(A + A.T)
+        return g, (vec * jnp.maximum(lam, 0.0)) @ vec.T
 
     @jax.custom_jvp
     def g(z, args):
@@ -691,19 +690,15 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     ``jacs`` (2, H, W, C, 2) and ``imgs`` (2, H, W, C) from two independent
     renders a, b at one lens. The bread J_a^T J_b + J_b^T J_a is the derivative
     of the estimating function and, the two Jacobians being independent, an
-    unbiased estimate of 2 J̄^T J̄ (when the Jacobians' noise makes it
-    indefinite, the Gram matrix of their mean, slightly too large); the meat
-    sums the estimating function over pixel clusters. Returns (cov, gram) with
-    gram = sym(J_a^T J_b), an unbiased J̄^T J̄.
+    unbiased estimate of 2 J̄^T J̄; the meat sums the estimating function over
+    pixel clusters. Jacobian entries are clipped as in the estimating equation
+    (see CAP). Returns (cov, gram) with gram = sym(J_a^T J_b), an unbiased J̄^T J̄.
     """
     w = weight
     Ja, Jb = _capped(np.stack([jacs[i].astype(np.float64) * w[..., None] for i in (0, 1)]))
     ra, rb = ((imgs[i].astype(np.float64) - target) * w for i in (0, 1))
     gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
     gram = 0.5 * (gram + gram.T)
-    if np.linalg.eigvalsh(gram)[0] <= 0:  # indefinite by the Jacobians' noise: the mean Jacobian's Gram
-        Jm = 0.5 * (Ja + Jb)
-        gram = np.einsum("hwck,hwcl->kl", Jm, Jm)
     g = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) + np.einsum("hwck,hwc->hwk", Ja, rb))
     return _sandwich(2.0 * gram, g.T @ g), gram
 
