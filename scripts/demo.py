@@ -3,8 +3,9 @@
 
 1. Renders a target of ``examples/tilted_plane.xml`` with Mitsuba's built-in
    ``thinlens`` at known focus_dist/defocus_angle (standing in for a photo).
-2. Fits it blind with ``thinlens.fit`` (Levenberg–Marquardt, then decorrelated
-   Gauss–Newton), from the scene alone: no initial guess.
+2. Fits it blind with ``thinlens.fit`` (grid search, Levenberg–Marquardt at a
+   coarse level, then Newton on the unbiased estimating equation at full
+   resolution), from the scene alone: no initial guess.
 3. Prints truth against estimate ± stderr; writes target.exr, fit.exr,
    fit.json and fit.png under out/demo/.
 """
