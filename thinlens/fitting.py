@@ -373,7 +373,7 @@ def _estimating():
         imgs, jacs = bridge.pair_data(_to_lens(z, z_ref), ctl, target.shape)
         dl = jax.jacfwd(_to_lens)(z, z_ref)  # d lens / d z
         jacs = jacs.astype(jnp.float64) * weight[None, ..., None]
-        cap = CAP * jnp.quantile(jnp.abs(jacs).reshape(-1, 2), CAP_QUANTILE, axis=0)
+        cap = CAP * jnp.quantile(jnp.abs(jacs).reshape(-1, 2)[::CAP_STRIDE], CAP_QUANTILE, axis=0)
         Jz = jnp.einsum("ihwck,kl->ihwcl", jnp.clip(jacs, -cap, cap), dl)
         r = (imgs.astype(jnp.float64) - target[None]) * weight[None]
         g = (jnp.einsum("hwck,hwc->k", Jz[1], r[0]) + jnp.einsum("hwck,hwc->k", Jz[0], r[1])) * k
@@ -676,11 +676,14 @@ def covariance(jac: np.ndarray, resid: np.ndarray, weight: np.ndarray, jac2: np.
 #: typical derivative) would otherwise rule Newton's matrix and the covariance. The root stays
 #: unbiased: any Jacobian independent of the residual it meets gives E g = 0 at the optimum.
 CAP, CAP_QUANTILE = 10.0, 0.99
+#: The quantile is taken over every CAP_STRIDE-th entry (a sort of all of them costs a noticeable
+#: part of a Newton step; a loose threshold needs no more).
+CAP_STRIDE = 7
 
 
 def _capped(jacs: np.ndarray) -> np.ndarray:
     """``jacs`` (..., 2) clipped per parameter at CAP times the CAP_QUANTILE quantile of |jacs|."""
-    cap = CAP * np.quantile(np.abs(jacs).reshape(-1, 2), CAP_QUANTILE, axis=0)
+    cap = CAP * np.quantile(np.abs(jacs).reshape(-1, 2)[::CAP_STRIDE], CAP_QUANTILE, axis=0)
     return np.clip(jacs, -cap, cap)
 
 
