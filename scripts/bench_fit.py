@@ -35,7 +35,7 @@ def _err(params, truth):
     return max(abs(params[0] / truth[0] - 1), abs(params[1] / truth[1] - 1))
 
 
-def time_to_error(history, truth, tol, t_end):
+def time_to_error(history, truth, tol):
     """Wall time after which the method's running estimate stays within ``tol`` (None: never)."""
     reached = None
     for e in history:
@@ -102,7 +102,7 @@ def main(argv=None):
         tol = max(final, 0.005)
         reach = {}
         for method, r in runs.items():
-            t = time_to_error(r.history, truth, tol, r.wall_time_s)
+            t = time_to_error(r.history, truth, tol)
             reach[method] = t
             err = _err((r.focus_dist, r.defocus_angle), truth)
             print(f"  {method:14s} final error {100 * err:.2f}%, {r.wall_time_s:.1f} s, "

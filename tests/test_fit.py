@@ -112,11 +112,11 @@ def test_result_fields_and_history(small, tmp_path):
 def test_blind_fit_on_occlusion_scenes(name, truth):
     """Blind fits where occlusion edges carry the signal (spheres over a ground; a box before a wall).
 
-    At this size (128x96, 256 spp) the estimate's own spread is a few tenths
-    of a percent (the README's full-size runs meet 0.5%); the test asks for
-    what the fit reports: converged, the truth within 4 of its standard
-    errors, and standard errors small enough (< 0.6%) for that to mean
-    something. box_wall at (8, 2) has a twin near (17, 0.55) across the box's
+    At this size (128x96, 256 spp) the fit's stderr was measured at
+    0.05-0.19% (both parameters, both scenes, target seeds 4242 and 777;
+    errors 0.01-0.28%); the test asks for what the fit reports: converged, the
+    truth within 4 of its standard errors, and standard errors below 0.6%
+    (3x the largest measured), so that a fit that lost its precision fails. box_wall at (8, 2) has a twin near (17, 0.55) across the box's
     depth: the blind search must not end there.
     """
     scene = tl.load_scene(example_path(name), width=128, height=96, spp=256)

@@ -273,6 +273,7 @@ class _Run:
         self.iteration = 0
         self.bar = None
         self.last = None  # (kind, (f, a), images, jacobians or None) of the latest renderer call
+        self._last_cov = None
 
     def counter(self, level: Level):
         """Host-side hook of the bridge: every renderer call becomes a history entry."""
@@ -282,7 +283,16 @@ class _Run:
             r = (img.astype(np.float64) - level.target) * level.weight
             self.log(kind, params, float(np.sum(r * r) / level.n_used))
             self.last = (kind, params, imgs, jacs)
+            self._last_cov = None
         return count
+
+    def pair_covariance(self, level: Level):
+        """:func:`covariance_pair` of the latest call if it was a pair with Jacobians (else None), once per call."""
+        if self.last is None or self.last[0] != "pair" or self.last[3] is None:
+            return None
+        if self._last_cov is None:
+            self._last_cov = covariance_pair(self.last[3], self.last[2], level.target, level.weight)
+        return self._last_cov
 
     def log(self, kind, params, loss):
         self.history.append(dict(stage=self.stage, iteration=int(self.iteration), kind=kind,
@@ -520,10 +530,10 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
         seen_z.append(np.asarray(y, dtype=np.float64))
         if float(np.max(np.abs(y - y_prev))) < xtol:
             return True
-        if run.last is None or run.last[0] != "pair" or run.last[3] is None:
+        pc = run.pair_covariance(level)
+        if pc is None:
             return False
-        _, _, imgs, jacs = run.last
-        cov, _ = covariance_pair(jacs, imgs, level.target, level.weight)
+        cov = pc[0]
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(2, np.inf)
         if np.all(np.abs(b - a) < frac * se):
             return True
@@ -618,11 +628,8 @@ def _corrected_loss(level, spp, seeds, lens, integrator):
     return float(terms.sum() / level.n_used), terms
 
 
-def _rank(level, zs, spp, seed, k, coords, integrator, run, keep_within):
-    """Candidates sorted by the noise-corrected loss (common seeds): [(loss, z, per-pixel terms)].
-
-    Keeps the best and those within ``keep_within`` standard errors of it.
-    """
+def _rank(level, zs, spp, seed, k, coords, integrator, run):
+    """Candidates sorted by the noise-corrected loss (common seeds): [(loss, z, per-pixel terms)]."""
     seeds = (_seeds(seed, 2 * k), _seeds(seed, 2 * k + 1))
     out = []
     for z in zs:
@@ -630,14 +637,7 @@ def _rank(level, zs, spp, seed, k, coords, integrator, run, keep_within):
         run.renders += 2
         out.append((loss, z, terms))
     out.sort(key=lambda r: r[0])
-    best = out[0]
-    kept = [best]
-    for r in out[1:]:
-        d = r[2] - best[2]
-        se = math.sqrt(float(np.sum(_cluster_sums(d[..., None]) ** 2))) / level.n_used
-        if se == 0 or (r[0] - best[0]) / se < keep_within:
-            kept.append(r)
-    return kept
+    return out
 
 
 def _cluster_sums(x: np.ndarray, k: int = CLUSTER) -> np.ndarray:
@@ -796,7 +796,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         spp_b = max(8, spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
         zs = [stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=0.5)[0] for ci, z in enumerate(candidates)]
         if len(zs) > 1:
-            ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run, keep_within=math.inf)
+            ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
             (l0, z0_, t0_), (l1, z1_, t1_) = ranked[0], ranked[1]
             d = t1_ - t0_
             se = math.sqrt(float(np.sum(_cluster_sums(d[..., None]) ** 2))) / full.n_used
@@ -811,18 +811,16 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         z = zs[0]
 
         # Stage C: the final spp with fresh seeds (for least squares: two renders of spp each), until
-        # a step moves less than a tenth of a standard error.
+        # a step moves less than a quarter of a standard error.
         z, ok, msg = stages.refine(full, z, spp, 40, "final", frac=0.25, each=spp)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
         # Uncertainty at the optimum, from independent samples: the paired stage's last
-        # evaluation carries them; otherwise two Jacobians and a residual at fresh seeds.
-        cov = gram = None
-        if stages.paired and run.last is not None and run.last[0] == "pair" and run.last[3] is not None:
-            _, _, imgs, jacs = run.last
-            cov, gram = covariance_pair(jacs, imgs, target, weight)
-        if cov is None:  # uncertainty from two Jacobians and a residual at fresh seeds
+        # evaluation carries them when that stage converged (after a failed stage it may
+        # lie elsewhere); otherwise two Jacobians and a residual at fresh seeds.
+        cov, gram = (run.pair_covariance(full) if stages.paired and ok else None) or (None, None)
+        if cov is None:
             from .render import jacobian, render
             kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
             if edges is not True:
