@@ -9,9 +9,10 @@ thinlens at --target-spp, at the example's own film size and spp unless
   the unit, a *render-equivalent*;
 - thinlens's default fit (blind start, Levenberg–Marquardt at the coarse
   level, Newton on the unbiased estimating equation at full resolution) is
-  timed twice: first in the process (JAX compiles its solver steps: about
-  four compilations, once per process) and again with another seed (the
-  compiled steps reused): fit time / render time (goal <= 25);
+  timed first in the process (JAX compiles its solver steps: about four
+  compilations, once per process) and again with --repeats other seeds (the
+  compiled steps reused): fit time / render time (goal <= 25), with the
+  render timed before and after the fits (the machine's load drifts);
 - from one common start (--init-offset off the truth), thinlens (LM), Adam
   (``thinlens.baselines.adam_fit``: mi.ad.Adam on the same Jacobians) and
   Nelder–Mead (optimistix, noise-corrected loss) each run; the time at which
@@ -58,6 +59,7 @@ def main(argv=None):
     ap.add_argument("--target-spp", type=int, default=2048)
     ap.add_argument("--init-offset", type=float, default=0.15, help="relative offset of the common start")
     ap.add_argument("--adam-iters", type=int, default=150)
+    ap.add_argument("--repeats", type=int, default=3, help="blind fits after the first (other seeds)")
     args = ap.parse_args(argv)
 
     import mitsuba as mi
@@ -78,21 +80,30 @@ def main(argv=None):
         h, w = tl.film_size(scene)
         tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
         target = np.array(mi.render(builtin_twin(scene), spp=args.target_spp, seed=31337), dtype=np.float32)
-        ts = []
-        for k in range(6):
-            t = time.perf_counter()
-            tl.render(scene, focus_dist=truth[0] * (1 + 0.01 * k), defocus_angle=truth[1], spp=spp, seed=k)
-            ts.append(time.perf_counter() - t)
-        t_render = statistics.median(ts[1:])
-        print(f"{name} {w}x{h} at {spp} spp: one render {t_render:.3f} s", flush=True)
+        def unit_renders(n=5):
+            ts = []
+            for k in range(n):
+                t = time.perf_counter()
+                tl.render(scene, focus_dist=truth[0] * (1 + 0.01 * k), defocus_angle=truth[1], spp=spp, seed=k)
+                ts.append(time.perf_counter() - t)
+            return ts
 
+        unit_renders(1)  # compile
+        before = unit_renders()
         blinds = []
-        for label, seed in (("first in process" if not rows else "first of this scene", 0), ("again", 1)):
-            b = tl.fit(scene, target, spp=spp, progress=False, seed=seed)
-            blinds.append(b)
-            print(f"  blind thinlens fit ({label}, seed {seed}): {b.wall_time_s:.1f} s = "
+        for label, seed in [("first in process" if not rows else "first of this scene", 0)] + \
+                [(f"again, seed {s}", s) for s in range(1, args.repeats + 1)]:
+            blinds.append((label, seed, tl.fit(scene, target, spp=spp, progress=False, seed=seed)))
+        after = unit_renders()
+        # The unit is timed before and after the blind fits (the machine's load drifts); the median of both.
+        t_render = statistics.median(before + after)
+        print(f"{name} {w}x{h} at {spp} spp: one render {t_render:.3f} s (median before {statistics.median(before):.3f}, "
+              f"after {statistics.median(after):.3f})", flush=True)
+        for label, seed, b in blinds:
+            print(f"  blind thinlens fit ({label}): {b.wall_time_s:.1f} s = "
                   f"{b.wall_time_s / t_render:.1f} render-equivalents, {b.renders} renderer calls, "
                   f"error {100 * _err((b.focus_dist, b.defocus_angle), truth):.2f}%", flush=True)
+        blinds = [b for _, _, b in blinds]
         runs = {
             "thinlens (LM)": tl.fit(scene, target, init=init, spp=spp, progress=False),
             "adam": adam_fit(scene, target, init=init, spp=spp, max_iters=args.adam_iters),
@@ -111,16 +122,18 @@ def main(argv=None):
         rows.append((name, f"{w}x{h}, {spp} spp, truth {truth[0]:g}, {truth[1]:g}", t_render, blinds, reach, tol, truth))
 
     print()
-    print("| scene | settings | blind fit (RE): first / again | error | to reach tol: thinlens | Adam | Nelder–Mead "
+    print("| scene | settings | blind fit (RE): first / again, median (range) | largest error | to reach tol: thinlens | Adam | Nelder–Mead "
           "| Adam / thinlens | NM / thinlens |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, settings, t_render, blinds, reach, tol, truth in rows:
         re = {k: (None if v is None else v / t_render) for k, v in reach.items()}
         fmt = lambda x: "never" if x is None else f"{x:.0f}"  # noqa: E731
         ratio = lambda k: ("inf" if re[k] is None else f"{re[k] / re['thinlens (LM)']:.1f}")  # noqa: E731
-        blind = blinds[-1]
-        print(f"| {name} | {settings} | {blinds[0].wall_time_s / t_render:.0f} / {blind.wall_time_s / t_render:.0f} | "
-              f"{100 * _err((blind.focus_dist, blind.defocus_angle), truth):.2f}% | "
+        again = [b.wall_time_s / t_render for b in blinds[1:]]
+        worst = max(_err((b.focus_dist, b.defocus_angle), truth) for b in blinds)
+        print(f"| {name} | {settings} | {blinds[0].wall_time_s / t_render:.0f} / "
+              f"{statistics.median(again):.0f} ({min(again):.0f}-{max(again):.0f}) | "
+              f"{100 * worst:.2f}% | "
               f"{fmt(re['thinlens (LM)'])} (tol {100 * tol:.2f}%) | {fmt(re['adam'])} | {fmt(re['nelder-mead'])} | "
               f"{ratio('adam')} | {ratio('nelder-mead')} |")
     return 0

@@ -126,3 +126,38 @@ def test_blind_fit_on_occlusion_scenes(name, truth):
     for v, se, t in ((r.focus_dist, r.focus_dist_stderr, truth[0]), (r.defocus_angle, r.defocus_angle_stderr, truth[1])):
         assert se < 0.006 * t, r.summary()
         assert abs(v - t) < 4 * se, r.summary()
+
+
+def test_a_candidate_that_cannot_reach_the_best_loss_is_dropped():
+    """_hopeless: the loss its Newton model predicts must exceed the best by noise and by ratio."""
+    from thinlens.fitting import _hopeless
+    best = (1.0e-4, 1e-12, 0.0)  # (loss, Monte Carlo variance, decrement)
+    # far worse even after the predicted reduction: dropped
+    assert _hopeless((9e-4, 1e-12, 5e-4), best)
+    # worse now, but its model reaches the best loss: kept
+    assert not _hopeless((9e-4, 1e-12, 8.5e-4), best)
+    # a twin a few percent worse, with tiny noise: kept by the ratio
+    assert not _hopeless((1.03e-4, 1e-14, 0.0), best)
+    # worse by the ratio but within noise: kept
+    assert not _hopeless((2e-4, 1e-8, 0.0), best)
+    # a perfect fit (loss ~ 0): the noise test decides
+    assert _hopeless((5e-5, 1e-14, 0.0), (-1e-7, 1e-14, 0.0))
+    assert not _hopeless(None, best) and not _hopeless((1.0, 0.0, 0.0), None)
+
+
+def test_coarse_stage_settles_on_a_flat_loss_or_near_an_earlier_end():
+    from thinlens.fitting import COARSE_FLAT, COARSE_NEAR, COARSE_XTOL, _coarse_settled, _Run
+    run = _Run(progress=False)
+    settled = _coarse_settled(run, ends=[np.array([1.0, -3.0])])
+    far, step = np.array([2.0, -2.0]), np.array([0.1, 0.1])
+    run.log("jacobian", (1.0, 1.0), 1.0)
+    assert not settled(far, far + step)                                      # one loss: no trend yet
+    run.log("jacobian", (1.0, 1.0), 0.9)
+    assert not settled(far, far + step)                                      # 10% lower: still descending
+    run.log("jacobian", (1.0, 1.0), 0.9 * (1 - COARSE_FLAT / 2))
+    assert settled(far, far + step)                                          # flat: walking along the valley
+    run2 = _Run(progress=False)
+    settled2 = _coarse_settled(run2, ends=[np.array([1.0, -3.0])])
+    assert settled2(far, far + COARSE_XTOL / 2)                              # a tiny step
+    assert settled2(far, np.array([1.0 + COARSE_NEAR / 2, -3.0]))            # next to an earlier end
+    assert not settled2(far, np.array([1.0 + 2 * COARSE_NEAR, -3.0]))

@@ -16,19 +16,23 @@ The data's way through :func:`fit`:
 4. **Blind start** (no ``init``). A grid over the scene's depth range (from
    pinhole rays) and over tan(angle/2) from 0.15 pixel to 0.9 (84 degrees),
    at reduced resolution and spp, scored by plain L2 with common random
-   numbers. The two best separate basins go on (the twin solution on the
-   other side of the nearer depth is one of them).
+   numbers. Up to three starts go on: the best points of focus rows apart
+   (the twin solution on the other side of the nearer depth is among them).
 5. **Coarse refinement**: each candidate by the chosen solver at the coarse
    level (a few cheap iterations: only the basin matters there); candidates
-   with no loss barrier between them are merged.
+   that end near each other with no loss barrier between are merged.
 6. **Unbiased refinement** at full resolution: Newton's method
    (``optimistix.Newton``) on the estimating equation of two independent
-   renders (below), first at spp/4 for every surviving candidate (the better
-   by the noise-corrected loss is kept; a warning when the runner-up is
-   within noise), then at the final spp with fresh seeds. Each ends when a
-   step moves both parameters by less than a fraction (1/2, then 1/10) of
-   their standard errors: the statistical precision, not a float tolerance,
-   decides when to stop.
+   renders (below), first at spp/4 for every surviving candidate (one whose
+   Newton model cannot reach the best loss so far is dropped at its first
+   evaluation; of the rest the better by the noise-corrected loss is kept,
+   with a warning when the runner-up is within noise), then at the final
+   spp with fresh seeds. The first ends when a step moves both parameters
+   by less than half their standard errors: the statistical precision, not
+   a float tolerance, decides when to stop. The final stage starts within a
+   few standard errors of its root, and its first Newton step is the
+   result (the one-step estimator) unless that step is long; then it
+   iterates to a quarter of a standard error.
 7. **Uncertainty.** A cluster-robust sandwich covariance (8x8-pixel clusters,
    for pixel filters that correlate neighbours) from the last evaluation's
    two Jacobians and residuals; it includes the target's and the render's
@@ -294,6 +298,30 @@ class _Run:
             self._last_cov = covariance_pair(self.last[3], self.last[2], level.target, level.weight)
         return self._last_cov
 
+    def pair_loss(self, level: Level):
+        """The latest pair call's corrected loss, its Monte Carlo variance and Newton decrement (else None).
+
+        Loss L = mean((I_a - T)(I_b - T)) (no variance term). Its variance,
+        per pixel m^2 (s_a^2 + s_b^2) + s_a^2 s_b^2 with m the mean residual,
+        is estimated from m ~ (r_a + r_b) / 2 and s_a^2 + s_b^2 ~ (r_a - r_b)^2.
+        The decrement g^T A^+ g / 2 (per pixel) of the estimating equation is
+        the loss reduction that Newton's quadratic model predicts to the root.
+        """
+        if self.last is None or self.last[0] != "pair" or self.last[3] is None:
+            return None
+        imgs, jacs, w = self.last[2], self.last[3], level.weight
+        Ja, Jb = _capped(np.stack([jacs[i].astype(np.float64) * w[..., None] for i in (0, 1)]))
+        ra, rb = ((imgs[i].astype(np.float64) - level.target) * w for i in (0, 1))
+        n = level.n_used
+        d2 = (ra - rb) ** 2
+        var = float(np.sum(0.25 * (ra + rb) ** 2 * d2 + 0.25 * d2 ** 2)) / n ** 2
+        g = np.einsum("hwck,hwc->k", Jb, ra) + np.einsum("hwck,hwc->k", Ja, rb)
+        A = np.einsum("hwck,hwcl->kl", Ja, Jb)
+        lam, vec = np.linalg.eigh(A + A.T)
+        inv = np.where(lam > 1e-12 * max(float(lam.max()), 1e-300), 1.0 / np.where(lam > 0, lam, 1.0), 0.0)
+        decrement = 0.5 * float(g @ (vec * inv) @ vec.T @ g) / n
+        return float(np.sum(ra * rb)) / n, var, decrement
+
     def log(self, kind, params, loss):
         self.history.append(dict(stage=self.stage, iteration=int(self.iteration), kind=kind,
                                  params=[float(params[0]), float(params[1])], loss=float(loss),
@@ -310,6 +338,14 @@ class _Run:
 def _seeds(seed: int, k: int) -> int:
     import mitsuba as mi
     return int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, k)[0])
+
+
+#: Levenberg-Marquardt's initial trust-region step size, 1 / lambda_0: the residuals are scaled
+#: so that J^T J has trace ~2 (see _scale), and lambda_0 = 1e-3 of that is the usual start
+#: (Madsen, Nielsen & Tingleff, "Methods for non-linear least squares problems"). optimistix
+#: starts at lambda_0 = 1, which damps the weak direction of the valley of equal blur: its
+#: first steps crawled, and the coarse stage used all its iterations.
+LM_STEP0 = 1e3
 
 
 def _optimistix_solver(name, rtol, atol):
@@ -473,6 +509,10 @@ def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, 
     f_struct, aux_struct = jax.eval_shape(lambda y: fn(y, args), y)
     state = _reuse_static(solver.init(fn, y, args, {}, f_struct, aux_struct, frozenset()),
                           (name, rtol, atol, fn, jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), args)))
+    if name == "levenberg-marquardt":
+        import equinox as eqx
+        state = eqx.tree_at(lambda s: s.search_state.step_size, state,
+                            jnp.asarray(LM_STEP0, dtype=state.search_state.step_size.dtype))
     result = optx.RESULTS.successful
     done = False
     run.stage, run.iteration = stage, 0
@@ -512,7 +552,60 @@ def _moved_less_than(xtol, times=2):
     return settled
 
 
-def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0):
+#: Coarse-stage ends (internal units, and the loss): a step under 1% in inverse focus and in
+#: tan(angle/2); an iterate within 5% of an earlier candidate's end; or a step that lowered the
+#: coarse loss by less than 0.2%.
+COARSE_XTOL, COARSE_NEAR, COARSE_FLAT = 1e-2, 5e-2, 2e-3
+#: Most coarse steps for the best start and for each further one. Further starts that are still
+#: walking after 6 steps are on a long slope (towards focus in front of everything, on the
+#: spheres); they go on from where they are, and the full-resolution stage drops them at their
+#: first evaluation when they cannot reach the best loss (_hopeless).
+COARSE_STEPS = (12, 6)
+
+
+def _coarse_settled(run: _Run, ends, xtol=COARSE_XTOL, near=COARSE_NEAR, flat=COARSE_FLAT):
+    """A ``settled`` test for the coarse stage: it has found its basin.
+
+    The coarse level only has to find basins: its own optimum lies a few
+    percent from the full-resolution one (reduced resolution, few samples).
+    Settled when a step moves less than ``xtol`` (internal units: relative
+    inverse focus, log tan(angle/2)); when the iterate walks to within
+    ``near`` of an earlier candidate's end (that basin; the barrier test of
+    :func:`_merge_basins` then decides); or when the last step lowered the
+    loss by less than the fraction ``flat``: the iterate is then walking along
+    the valley of equal blur, where the coarse level cannot tell positions
+    apart (its own Monte Carlo noise is ~sqrt(2 / pixels), over 1% of the
+    loss at 64x48) and the truth and its twin can lie with no barrier between;
+    the full-resolution stage chooses there.
+    """
+    start = len(run.history)
+
+    def settled(y_prev, y):
+        if float(np.max(np.abs(y - y_prev))) < xtol:
+            return True
+        if any(float(np.max(np.abs(y - np.asarray(e)))) < near for e in ends):
+            return True
+        losses = [e["loss"] for e in run.history[start:]]
+        return len(losses) >= 2 and losses[-2] - losses[-1] < flat * abs(losses[-2])
+    return settled
+
+
+#: The refinement at spp/4 ends when a step moves both parameters by less than REFINE_FRAC of
+#: their standard errors there (about 3 of the final stage's): the final stage's one-step
+#: estimator (below) takes it from there.
+REFINE_FRAC = 0.5
+
+#: The final stage's first Newton step is accepted (the one-step estimator, see _within_noise)
+#: when it moves both parameters by less than ONE_STEP standard errors. Measured by
+#: ``scripts/one_step.py`` (30 blind fits, three examples, five lenses): 27 first steps were
+#: under 8; there the one-step and the iterated results differ by 0.12 standard errors (median),
+#: at most 0.99 on the spheres where the iterates themselves circle over about one (edges make
+#: the fixed-seed render piecewise constant); first steps of 8.4-16 would have differed by 0.5-1.
+ONE_STEP = 8.0
+
+
+def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
+                  one_step=0.0, floor=None, ends=(), near=COARSE_NEAR):
     """A ``settled`` test for the paired Newton stages, from the sandwich covariance of the last evaluation.
 
     Settled when the last step moved both parameters by less than ``frac`` of
@@ -521,6 +614,21 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
     in the lens (samples cross silhouettes), and Newton may circle its root
     within the noise instead of landing on it; the mean of those iterates
     (internal units) is then left in ``settled.mean`` as the stage's result.
+
+    ``one_step`` > 0: the stage's first step is accepted when it moves both
+    parameters by less than ``one_step`` standard errors. This is the one-step
+    estimator (Le Cam): from a start already within a few standard errors of
+    the root, one Newton step of an unbiased estimating equation has the
+    root's first-order error, and what it leaves is second order in the step
+    (at a few standard errors of a fraction of a percent, far below one
+    standard error). The second evaluation that would only confirm it is saved.
+
+    ``floor`` (:meth:`_Run.pair_loss`) of the best candidate so far, at the
+    same seeds: after its first evaluation a candidate that cannot reach it
+    (:func:`_hopeless`) ends its stage, and one whose iterate comes within
+    ``near`` (internal units) of an earlier candidate's root in ``ends`` is
+    that candidate (one basin at full resolution, two ends at the coarse
+    level); ``settled.dropped`` then says why.
     """
     seen, seen_z = [], []
 
@@ -528,6 +636,12 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
         a, b = np.array(coords.to_lens_np(y_prev)), np.array(coords.to_lens_np(y))
         seen.append(b)
         seen_z.append(np.asarray(y, dtype=np.float64))
+        if len(seen) == 1 and floor is not None and _hopeless(run.pair_loss(level), floor):
+            settled.dropped = "its Newton model cannot reach the best loss so far"
+            return True
+        if any(float(np.max(np.abs(np.asarray(y) - np.asarray(e)))) < near for e in ends):
+            settled.dropped = "it went to the root of an earlier candidate"
+            return True
         if float(np.max(np.abs(y - y_prev))) < xtol:
             return True
         pc = run.pair_covariance(level)
@@ -535,7 +649,7 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
             return False
         cov = pc[0]
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(2, np.inf)
-        if np.all(np.abs(b - a) < frac * se):
+        if np.all(np.abs(b - a) < (one_step if len(seen) == 1 and one_step > 0 else frac) * se):
             return True
         recent = np.array(seen[-window:])
         if len(recent) == window and bool(np.all(np.ptp(recent, axis=0) < band * se)):
@@ -543,7 +657,25 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
             return True
         return False
     settled.mean = None
+    settled.dropped = None
     return settled
+
+
+#: A further candidate is dropped at its first evaluation when even the loss its Newton model
+#: predicts at its root exceeds the best refined candidate's by DROP_SE Monte Carlo standard
+#: errors of the difference and by the ratio DROP_RATIO (the ratio keeps twins, whose losses
+#: differ by a few percent, when a target from another renderer leaves a large common misfit).
+DROP_RATIO, DROP_SE = 1.25, 3.0
+
+
+def _hopeless(this, floor) -> bool:
+    """Whether a candidate's pair loss ``this`` (see _Run.pair_loss) cannot come down to ``floor``."""
+    if this is None or floor is None:
+        return False
+    loss, var, decrement = this
+    best, best_var, _ = floor
+    optimistic = loss - decrement
+    return optimistic - best > DROP_SE * math.sqrt(var + best_var) and optimistic > DROP_RATIO * max(best, 0.0)
 
 
 def _check_target(scene, target, mask, warnings):
@@ -696,6 +828,14 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     unbiased estimate of 2 J̄^T J̄; the meat sums the estimating function over
     pixel clusters. Jacobian entries are clipped as in the estimating equation
     (see CAP). Returns (cov, gram) with gram = sym(J_a^T J_b), an unbiased J̄^T J̄.
+
+    The covariance is the cluster jackknife (leave one cluster out, one Newton
+    step each: d_c = (A - A_c)^-1 g_c; cov = (G-1)/G sum (d_c - mean)(...)^T).
+    The plain sandwich A^-1 (sum g_c g_c^T) A^-1 runs low when a few clusters
+    carry much of A (at 64x48 there are 48 clusters, and a tilted plane's near
+    end holds most of the blur): the jackknife weighs each cluster's
+    contribution by what the others leave, and tends to the sandwich as the
+    clusters grow many.
     """
     w = weight
     Ja, Jb = _capped(np.stack([jacs[i].astype(np.float64) * w[..., None] for i in (0, 1)]))
@@ -703,7 +843,19 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
     gram = 0.5 * (gram + gram.T)
     g = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) + np.einsum("hwck,hwc->hwk", Ja, rb))
-    return _sandwich(2.0 * gram, g.T @ g), gram
+    g = g - g.mean(axis=0)  # about the root: the evaluation may lie one (accepted) Newton step from it
+    cov = _sandwich(2.0 * gram, g.T @ g)
+    if not np.all(np.isfinite(cov)) or len(g) < 8:
+        return cov, gram
+    Ac = _cluster_sums(np.einsum("hwck,hwcl->hwkl", Ja, Jb))
+    Ac = Ac + np.swapaxes(Ac, 1, 2)
+    rest = Ac.sum(axis=0)[None] - Ac
+    with np.errstate(all="ignore"):
+        if np.any(np.linalg.cond(rest) > 1e14):
+            return cov, gram
+        d = np.linalg.solve(rest, g[..., None])[..., 0]
+    d = d - d.mean(axis=0)
+    return (len(d) - 1) / len(d) * (d.T @ d), gram
 
 
 def _sandwich(A, B):
@@ -789,12 +941,23 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         # (box_wall at (8, 2): the coarse level preferred the twin at 17, 0.55 by > 3 standard
         # errors; full resolution picks the truth).
         if coarse.factor > 1:
-            zs = [stages.local(coarse, z, blind_spp * 2, 10 + ci, f"coarse{ci}", rtol=1e-3, max_steps=min(max_steps, 12),
-                               settled=_moved_less_than(3e-3, times=1))[0] for ci, z in enumerate(candidates)]
+            zs = []
+            for ci, z in enumerate(candidates):
+                zs.append(stages.local(coarse, z, blind_spp * 2, 10 + ci, f"coarse{ci}", rtol=1e-3,
+                                       max_steps=min(max_steps, COARSE_STEPS[min(ci, 1)]),
+                                       settled=_coarse_settled(run, zs))[0])
             candidates = _merge_basins(coarse, zs, blind_spp * 2, seed, coords, integrator, run)
         # Stage B: the candidates at full resolution and spp/4, with common seeds; the better kept.
         spp_b = max(8, spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
-        zs = [stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=0.5)[0] for ci, z in enumerate(candidates)]
+        zs, floor = [], None
+        for ci, z in enumerate(candidates):
+            zr = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=REFINE_FRAC, floor=floor, ends=zs)[0]
+            if zr is None:
+                continue
+            zs.append(zr)
+            pl = run.pair_loss(full)
+            if pl is not None and (floor is None or pl[0] < floor[0]):
+                floor = pl
         if len(zs) > 1:
             ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
             (l0, z0_, t0_), (l1, z1_, t1_) = ranked[0], ranked[1]
@@ -812,7 +975,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
 
         # Stage C: the final spp with fresh seeds (for least squares: two renders of spp each), until
         # a step moves less than a quarter of a standard error.
-        z, ok, msg = stages.refine(full, z, spp, 40, "final", frac=0.25, each=spp)
+        z, ok, msg = stages.refine(full, z, spp, 40, "final", frac=0.25, each=spp, one_step=ONE_STEP)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
@@ -846,13 +1009,17 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
                      history=run.history, renders=run.renders, wall_time_s=time.perf_counter() - run.t0)
 
 
-def _merge_basins(level, zs, spp, seed, coords, integrator, run):
-    """Candidates with no loss barrier between them are one basin: keep the better of each such pair.
+def _merge_basins(level, zs, spp, seed, coords, integrator, run, near=COARSE_NEAR):
+    """Candidates near each other with no loss barrier between them are one basin: the better of each such pair is kept.
 
-    The coarse loss (common random numbers) at the midpoint of two candidates
-    (internal coordinates) is compared with theirs: a twin across a depth has a
-    clear barrier between, two ends of one flat valley have none. Three coarse
-    renders per pair.
+    Two coarse ends within ``near`` (internal units) are compared with the
+    coarse loss (common random numbers) at their midpoint: a twin across a
+    depth has a barrier between, two ends of one basin have none. Ends further
+    apart are all kept, barrier or not: the coarse level's valley of equal
+    blur can hold the truth and its twin with no barrier between them, at
+    losses equal within its noise (box_wall at (8, 2), seed 1: ends at focus
+    11 and 8.5; full resolution tells them apart). Up to three coarse renders
+    per pair.
     """
     from .render import render
     s = _seeds(seed, 3)
@@ -870,6 +1037,8 @@ def _merge_basins(level, zs, spp, seed, coords, integrator, run):
     for z in zs:
         lz = loss(z)
         for i, (lk, zk) in enumerate(kept):
+            if float(np.max(np.abs(np.asarray(z) - np.asarray(zk)))) >= near:
+                continue
             if loss(0.5 * (np.asarray(z) + np.asarray(zk))) <= max(lz, lk):
                 if lz < lk:
                     kept[i] = (lz, z)
@@ -956,7 +1125,7 @@ class _Stages:
         return _solve(solver, fn, z, args, max_steps=max_steps or self.max_steps, rtol=rtol or self.rtol, atol=self.atol,
                       run=self.run, stage=name, coords=self.coords, settled=settled)
 
-    def refine(self, level, z, spp, k, name, *, frac, each=None):
+    def refine(self, level, z, spp, k, name, *, frac, each=None, one_step=0.0, floor=None, ends=()):
         """Unbiased refinement at ``spp``, ending when a step moves less than ``frac`` standard errors.
 
         Least-squares solvers: Newton's method (optimistix.Newton) on the
@@ -971,16 +1140,18 @@ class _Stages:
         seeds = (_seeds(self.seed, 2 * k), _seeds(self.seed, 2 * k + 1))
         r = self._renderer(level)
         args = self._args(level, r.ctl(seeds[0], seeds[1], each or max(1, spp // 2)), 1 / (level.n_used * self.scale ** 2))
-        def newton(z0, stage):
-            settled = _within_noise(self.run, level, self.coords, frac)
+        def newton(z0, stage, floor=None, ends=()):
+            settled = _within_noise(self.run, level, self.coords, frac, one_step=one_step, floor=floor, ends=ends)
             zr, ok, msg = _solve("newton", _estimating(), z0, args, max_steps=min(self.max_steps, 12), rtol=self.rtol,
                                  atol=self.atol, run=self.run, stage=stage, coords=self.coords,
                                  max_move=self.MAX_MOVE, settled=settled)
+            if settled.dropped:
+                return None, False, f"{stage}: dropped ({settled.dropped})"
             if ok and settled.mean is not None:
                 return settled.mean, ok, f"{msg} (circling within the noise: the mean of its last iterates)"
             return zr, ok, msg
-        zr, ok, msg = newton(z, name)
-        if ok:
+        zr, ok, msg = newton(z, name, floor, ends)
+        if ok or zr is None:
             return zr, ok, msg
         # Newton ran off: Levenberg-Marquardt (damped, but on the biased plain loss) finds the
         # basin again, and Newton from there the unbiased root.

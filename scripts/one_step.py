@@ -1,0 +1,72 @@
+#!/usr/bin/env python3
+"""The one-step estimator of the final stage against the iterated root, in standard errors.
+
+The fit's final stage starts from the spp/4 refinement, a few standard errors
+from the root of its estimating equation, and accepts its first Newton step
+(the one-step estimator) when that step is shorter than
+``thinlens.fitting.ONE_STEP`` standard errors. This script checks that rule:
+it runs blind fits with the rule off (``ONE_STEP = 0``: the final stage
+iterates until a step moves less than a quarter of a standard error), and for
+each fit prints the length of the final stage's first step and how far the
+one-step estimate lies from the iterated result, both in the result's
+standard errors. A summary gives the largest and median difference for first
+steps within the rule.
+
+    python scripts/one_step.py [--seeds 6] [--cases tilted_plane:3.5,2.5 spheres:6.5,3 box_wall:8,2]
+"""
+import argparse
+import sys
+
+CASES = ["tilted_plane:3.5,2.5", "spheres:6.5,3", "box_wall:8,2", "spheres:4,2", "tilted_plane:2.2,4"]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cases", nargs="*", default=CASES, help="SCENE:FOCUS,ANGLE (each at the example's size and spp)")
+    ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--target-spp", type=int, default=2048)
+    args = ap.parse_args(argv)
+
+    import mitsuba as mi
+    import numpy as np
+
+    import thinlens as tl
+    import thinlens.fitting as fitting
+    from thinlens.cli import parse_pair
+    from thinlens.scenes import builtin_twin, example_path
+
+    rule = fitting.ONE_STEP
+    fitting.ONE_STEP = 0.0  # iterate: the one-step estimate is then the final stage's second iterate
+    rows = []
+    for case in args.cases:
+        name, _, pair = case.partition(":")
+        truth = parse_pair(pair, "--cases")
+        scene = tl.load_scene(example_path(name))
+        spp = int(tl.sensor_of(scene).sampler().sample_count())
+        tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
+        target = np.array(mi.render(builtin_twin(scene), spp=args.target_spp, seed=31337), dtype=np.float32)
+        for seed in range(args.seeds):
+            r = tl.fit(scene, target, spp=spp, progress=False, seed=seed)
+            final = [e for e in r.history if e["stage"] == "final"]
+            se = np.array([r.focus_dist_stderr, r.defocus_angle_stderr])
+            if len(final) < 2:
+                print(f"{name} {truth} seed {seed}: the final stage settled at its first evaluation", flush=True)
+                continue
+            z0, z1 = np.array(final[0]["params"]), np.array(final[1]["params"])
+            step, diff = (z1 - z0) / se, (z1 - np.array([r.focus_dist, r.defocus_angle])) / se
+            rows.append((float(np.max(np.abs(step))), float(np.max(np.abs(diff)))))
+            print(f"{name} {truth} seed {seed}: first step {np.round(step, 2)} se, one-step minus iterated "
+                  f"{np.round(diff, 3)} se ({len(final)} evaluations)", flush=True)
+    inside = [d for s, d in rows if s < rule]
+    outside = [(s, d) for s, d in rows if s >= rule]
+    print()
+    print(f"first steps under ONE_STEP = {rule:g} se: {len(inside)} of {len(rows)} fits; one-step minus iterated: "
+          f"largest {max(inside, default=float('nan')):.2f} se, median {float(np.median(inside)) if inside else float('nan'):.2f} se")
+    for s, d in sorted(outside):
+        print(f"  first step {s:.1f} se (iterated): one-step would differ by {d:.2f} se")
+    return 0
+
+
+if __name__ == "__main__":
+    from thinlens.cli import run
+    sys.exit(run(main))
