@@ -36,14 +36,21 @@ def _err(params, truth):
     return max(abs(params[0] / truth[0] - 1), abs(params[1] / truth[1] - 1))
 
 
-def time_to_error(history, truth, tol):
-    """Wall time after which the method's running estimate stays within ``tol`` (None: never)."""
+def time_to_error(history, truth, tol, result=None):
+    """Wall time after which the method's running estimate stays within ``tol`` (None: never).
+
+    The running estimate is each evaluated point in turn and, with ``result``
+    (params, wall time), the returned estimate at the end: a final Newton step
+    that is not evaluated again (the one-step estimator) is part of the run.
+    """
+    points = [(e["params"], e["wall_time"]) for e in history
+              if e.get("kind") != "corrected" and e.get("stage") != "blind"]
+    if result is not None:
+        points.append(result)
     reached = None
-    for e in history:
-        if e.get("kind") == "corrected" or e.get("stage") == "blind":
-            continue
-        if _err(e["params"], truth) <= tol:
-            reached = e["wall_time"] if reached is None else reached
+    for params, t in points:
+        if _err(params, truth) <= tol:
+            reached = t if reached is None else reached
         else:
             reached = None
     return reached
@@ -113,7 +120,7 @@ def main(argv=None):
         tol = max(final, 0.005)
         reach = {}
         for method, r in runs.items():
-            t = time_to_error(r.history, truth, tol)
+            t = time_to_error(r.history, truth, tol, result=((r.focus_dist, r.defocus_angle), r.wall_time_s))
             reach[method] = t
             err = _err((r.focus_dist, r.defocus_angle), truth)
             print(f"  {method:14s} final error {100 * err:.2f}%, {r.wall_time_s:.1f} s, "

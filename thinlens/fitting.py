@@ -33,11 +33,12 @@ The data's way through :func:`fit`:
    few standard errors of its root, and its first Newton step is the
    result (the one-step estimator) unless that step is long; then it
    iterates to a quarter of a standard error.
-7. **Uncertainty.** A cluster-robust sandwich covariance (8x8-pixel clusters,
-   for pixel filters that correlate neighbours) from the last evaluation's
-   two Jacobians and residuals; it includes the target's and the render's
-   noise. Directions that the image does not determine get warnings naming
-   the parameter and a large (possibly infinite) stderr.
+7. **Uncertainty.** The cluster jackknife (8x8-pixel clusters, for pixel
+   filters that correlate neighbours; see :func:`covariance_pair`) of the
+   last evaluation's estimating equation, from its two Jacobians and
+   residuals; it includes the target's and the render's noise. Directions
+   that the image does not determine get warnings naming the parameter and a
+   large (possibly infinite) stderr.
 
 Every solver step is compiled once per image shape (what is rendered, the
 seeds and spp are array arguments, see ``thinlens.bridge``): the stages of a
@@ -290,10 +291,19 @@ class _Run:
             self._last_cov = None
         return count
 
-    def pair_covariance(self, level: Level):
-        """:func:`covariance_pair` of the latest call if it was a pair with Jacobians (else None), once per call."""
+    def pair_covariance(self, level: Level, at=None):
+        """:func:`covariance_pair` of the latest call if it was a pair with Jacobians (else None).
+
+        ``at``: the lens (focus_dist, defocus_angle) the covariance is for, when
+        it is not the evaluated one (the one-step estimate lies a Newton step
+        away); the estimating function's cluster terms are carried there to
+        first order. Without ``at``, computed once per call.
+        """
         if self.last is None or self.last[0] != "pair" or self.last[3] is None:
             return None
+        if at is not None:
+            step = np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
+            return covariance_pair(self.last[3], self.last[2], level.target, level.weight, step=step)
         if self._last_cov is None:
             self._last_cov = covariance_pair(self.last[3], self.last[2], level.target, level.weight)
         return self._last_cov
@@ -606,7 +616,7 @@ ONE_STEP = 8.0
 
 def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
                   one_step=0.0, floor=None, ends=(), near=COARSE_NEAR):
-    """A ``settled`` test for the paired Newton stages, from the sandwich covariance of the last evaluation.
+    """A ``settled`` test for the paired Newton stages, from the covariance of the last evaluation (covariance_pair).
 
     Settled when the last step moved both parameters by less than ``frac`` of
     their standard errors, or when the last ``window`` iterates stay within
@@ -819,7 +829,7 @@ def _capped(jacs: np.ndarray) -> np.ndarray:
     return np.clip(jacs, -cap, cap)
 
 
-def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray):
+def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray, step=None):
     """Sandwich covariance for the paired estimating equation J_b^T r_a + J_a^T r_b = 0.
 
     ``jacs`` (2, H, W, C, 2) and ``imgs`` (2, H, W, C) from two independent
@@ -828,6 +838,12 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     unbiased estimate of 2 J̄^T J̄; the meat sums the estimating function over
     pixel clusters. Jacobian entries are clipped as in the estimating equation
     (see CAP). Returns (cov, gram) with gram = sym(J_a^T J_b), an unbiased J̄^T J̄.
+    ``step`` (lens units): the covariance at the evaluated lens plus ``step``;
+    each cluster's term g_c is carried there to first order, g_c + A_c step
+    (after an accepted Newton step their sum is then ~0). Evaluated off the
+    root, the terms also carry the systematic residual J (lens - root), whose
+    spread over clusters would inflate the covariance: by 10% at 64x48 for a
+    start three standard errors off.
 
     The covariance is the cluster jackknife (leave one cluster out, one Newton
     step each: d_c = (A - A_c)^-1 g_c; cov = (G-1)/G sum (d_c - mean)(...)^T).
@@ -843,12 +859,13 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
     gram = 0.5 * (gram + gram.T)
     g = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) + np.einsum("hwck,hwc->hwk", Ja, rb))
-    g = g - g.mean(axis=0)  # about the root: the evaluation may lie one (accepted) Newton step from it
+    Ac = _cluster_sums(np.einsum("hwck,hwcl->hwkl", Ja, Jb))
+    Ac = Ac + np.swapaxes(Ac, 1, 2)
+    if step is not None:
+        g = g + Ac @ np.asarray(step, dtype=np.float64)
     cov = _sandwich(2.0 * gram, g.T @ g)
     if not np.all(np.isfinite(cov)) or len(g) < 8:
         return cov, gram
-    Ac = _cluster_sums(np.einsum("hwck,hwcl->hwkl", Ja, Jb))
-    Ac = Ac + np.swapaxes(Ac, 1, 2)
     rest = Ac.sum(axis=0)[None] - Ac
     with np.errstate(all="ignore"):
         if np.any(np.linalg.cond(rest) > 1e14):
@@ -982,7 +999,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         # Uncertainty at the optimum, from independent samples: the paired stage's last
         # evaluation carries them when that stage converged (after a failed stage it may
         # lie elsewhere); otherwise two Jacobians and a residual at fresh seeds.
-        cov, gram = (run.pair_covariance(full) if stages.paired and ok else None) or (None, None)
+        cov, gram = (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None)
         if cov is None:
             from .render import jacobian, render
             kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
