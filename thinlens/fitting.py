@@ -50,7 +50,8 @@ Var I`` prefers less blur. The fix here:
 
 - least squares (Levenberg–Marquardt, Gauss–Newton): the refinement solves
   g(z) = J_b^T r_a + J_a^T r_b = 0 with r_a = I_a - T, r_b = I_b - T two
-  independent renders at spp/2 and J_a, J_b their Jacobians: each residual
+  independent renders (spp/8 each in the refinement, spp each in the final
+  stage) and J_a, J_b their Jacobians: each residual
   meets only the other's Jacobian, so E g = 2 J̄^T (E I - T), zero at the
   noise-free optimum. Newton's step uses A = J_a^T J_b + J_b^T J_a, an
   unbiased estimate of 2 J̄^T J̄ (J_a^T J_a would add the Jacobian's noise
@@ -350,12 +351,13 @@ def _seeds(seed: int, k: int) -> int:
     return int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, k)[0])
 
 
-#: Levenberg-Marquardt's initial trust-region step size, 1 / lambda_0: the residuals are scaled
-#: so that J^T J has trace ~2 (see _scale), and lambda_0 = 1e-3 of that is the usual start
-#: (Madsen, Nielsen & Tingleff, "Methods for non-linear least squares problems"). optimistix
-#: starts at lambda_0 = 1, which damps the weak direction of the valley of equal blur: its
-#: first steps crawled, and the coarse stage used all its iterations.
-LM_STEP0 = 1e3
+#: Levenberg-Marquardt's initial trust-region step size, 1 / lambda_0, for residuals scaled so
+#: that J^T J has trace ~2 (see _scale). optimistix starts at lambda_0 = 1, which damps the weak
+#: direction of the valley of equal blur: the coarse stage crawled and used all its iterations.
+#: lambda_0 = 1e-3 (near Gauss-Newton from the first step) threw fits from a poor init, (8, 1)
+#: for a truth of (4.5, 2.5) in scripts/error_vs_time.py, out to focus_dist 160; 0.1 keeps that
+#: fit and most of the speed.
+LM_STEP0 = 10.0
 
 
 def _optimistix_solver(name, rtol, atol):
@@ -903,7 +905,8 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
     ``scene``: a scene from :func:`thinlens.load_scene` (geometry, materials,
     lights, pose and fov known); ``target``: linear (H, W, C) image of the
     film's size; ``init``: (focus_dist, defocus_angle) or None for the blind
-    search; ``spp``: samples per pixel of the final stage (default: the scene's
+    search; ``spp``: samples per pixel of each of the final stage's two renders
+    (least squares; the scalar solvers split it between their two; default: the scene's
     sampler, at least 64); ``solver``: one of :data:`SOLVERS` -- the
     least-squares solvers (Levenberg-Marquardt, Gauss-Newton) run the coarse
     stage and are the fallback of the Newton refinement on the unbiased
