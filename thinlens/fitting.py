@@ -611,8 +611,8 @@ REFINE_FRAC = 0.5
 #: when it moves both parameters by less than ONE_STEP standard errors. Measured by
 #: ``scripts/one_step.py`` (30 blind fits, three examples, five lenses): 27 first steps were
 #: under 8; there the one-step and the iterated results differ by 0.12 standard errors (median),
-#: at most 0.99 on the spheres where the iterates themselves circle over about one (edges make
-#: the fixed-seed render piecewise constant); first steps of 8.4-16 would have differed by 0.5-1.
+#: at most 0.94 on the spheres where the iterates themselves circle over about one (edges make
+#: the fixed-seed render piecewise constant); first steps of 8.4-15 would have differed by 0.2-1.
 ONE_STEP = 8.0
 
 
