@@ -56,6 +56,16 @@ def time_to_error(history, truth, tol, result=None):
     return reached
 
 
+def stage_costs(result, t_render):
+    """Render-equivalents per stage of a fit, from its history (a stage's time runs to its last evaluation)."""
+    costs, t_prev = {}, 0.0
+    for e in result.history:
+        costs[e["stage"]] = costs.get(e["stage"], 0.0) + (e["wall_time"] - t_prev) / t_render
+        t_prev = e["wall_time"]
+    costs["after the last evaluation"] = (result.wall_time_s - t_prev) / t_render
+    return ", ".join(f"{k} {v:.1f}" for k, v in costs.items())
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", nargs="*", default=["tilted_plane"])
@@ -111,6 +121,7 @@ def main(argv=None):
                   f"{b.wall_time_s / t_render:.1f} render-equivalents, {b.renders} renderer calls, "
                   f"error {100 * _err((b.focus_dist, b.defocus_angle), truth):.2f}%", flush=True)
         blinds = [b for _, _, b in blinds]
+        print("  where the last blind fit's time went (RE): " + stage_costs(blinds[-1], t_render), flush=True)
         runs = {
             "thinlens (LM)": tl.fit(scene, target, init=init, spp=spp, progress=False),
             "adam": adam_fit(scene, target, init=init, spp=spp, max_iters=args.adam_iters),

@@ -15,7 +15,7 @@ thinlens at --target-spp, seed k), fit each (from a start near the truth, at
   minus the target); the ratio spread / CRLB (>= 1; 1 is an efficient
   estimator for white noise).
 
-    python scripts/coverage.py [--draws 20] [--width 64 --height 48] [--spp 64] [--target-spp 64]
+    python scripts/coverage.py [--draws 20] [--width 64 --height 48] [--spp 64] [--target-spp 64] [--plain-sandwich]
 """
 import argparse
 import math
@@ -35,13 +35,18 @@ def main(argv=None):
     ap.add_argument("--ref-spp", type=int, default=1024)
     ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--solver", default="levenberg-marquardt")
+    ap.add_argument("--plain-sandwich", action="store_true",
+                    help="stderr from the plain cluster sandwich instead of the cluster jackknife (for comparison)")
     args = ap.parse_args(argv)
 
     import mitsuba as mi
     import numpy as np
 
     import thinlens as tl
+    import thinlens.fitting as fitting
     from thinlens.scenes import builtin_twin, example_path
+
+    fitting.JACKKNIFE = not args.plain_sandwich
 
     truth = np.array([args.focus_dist, args.defocus_angle])
     scene = tl.load_scene(example_path(args.scene), width=args.width, height=args.height, spp=args.spp)

@@ -113,8 +113,8 @@ def test_blind_fit_on_occlusion_scenes(name, truth):
     """Blind fits where occlusion edges carry the signal (spheres over a ground; a box before a wall).
 
     At this size (128x96, 256 spp) the fit's stderr was measured at
-    0.05-0.19% (both parameters, both scenes, target seeds 4242 and 777;
-    errors 0.01-0.28%); the test asks for what the fit reports: converged, the
+    0.05-0.18% (both parameters, both scenes, target seeds 4242 and 777;
+    errors 0.01-0.23%); the test asks for what the fit reports: converged, the
     truth within 4 of its standard errors, and standard errors below 0.6%
     (3x the largest measured), so that a fit that lost its precision fails. box_wall at (8, 2) has a twin near (17, 0.55) across the box's
     depth: the blind search must not end there.

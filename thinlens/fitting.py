@@ -320,9 +320,7 @@ class _Run:
         """
         if self.last is None or self.last[0] != "pair" or self.last[3] is None:
             return None
-        imgs, jacs, w = self.last[2], self.last[3], level.weight
-        Ja, Jb = _capped(np.stack([jacs[i].astype(np.float64) * w[..., None] for i in (0, 1)]))
-        ra, rb = ((imgs[i].astype(np.float64) - level.target) * w for i in (0, 1))
+        Ja, Jb, ra, rb = _pair_arrays(self.last[3], self.last[2], level.target, level.weight)
         n = level.n_used
         d2 = (ra - rb) ** 2
         var = float(np.sum(0.25 * (ra + rb) ** 2 * d2 + 0.25 * d2 ** 2)) / n ** 2
@@ -536,7 +534,7 @@ def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, 
         if max_move is not None and np.all(np.isfinite(y_np)):
             # Newton has no damping of its own: a step longer than max_move (internal units)
             # is shortened to it, so that one noisy Jacobian cannot throw the iterate away.
-            d = float(np.max(np.abs(y_np - y_prev)))
+            d = _dist(y_np, y_prev)
             if d > max_move:
                 y_np = y_prev + (y_np - y_prev) * (max_move / d)
                 y = jnp.asarray(y_np)
@@ -554,12 +552,17 @@ def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, 
     return np.asarray(y), True, f"{stage}: {name} converged in {it + 1} iterations"
 
 
+def _dist(a, b) -> float:
+    """Largest coordinate difference of two points in internal units (relative inverse focus, log tan)."""
+    return float(np.max(np.abs(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64))))
+
+
 def _moved_less_than(xtol, times=2):
     """A ``settled`` test: the iterate moved less than ``xtol`` (internal units) ``times`` steps in a row."""
     count = [0]
 
     def settled(y_prev, y):
-        count[0] = count[0] + 1 if float(np.max(np.abs(y - y_prev))) < xtol else 0
+        count[0] = count[0] + 1 if _dist(y, y_prev) < xtol else 0
         return count[0] >= times
     return settled
 
@@ -593,9 +596,9 @@ def _coarse_settled(run: _Run, ends, xtol=COARSE_XTOL, near=COARSE_NEAR, flat=CO
     start = len(run.history)
 
     def settled(y_prev, y):
-        if float(np.max(np.abs(y - y_prev))) < xtol:
+        if _dist(y, y_prev) < xtol:
             return True
-        if any(float(np.max(np.abs(y - np.asarray(e)))) < near for e in ends):
+        if any(_dist(y, e) < near for e in ends):
             return True
         losses = [e["loss"] for e in run.history[start:]]
         return len(losses) >= 2 and losses[-2] - losses[-1] < flat * abs(losses[-2])
@@ -651,10 +654,10 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
         if len(seen) == 1 and floor is not None and _hopeless(run.pair_loss(level), floor):
             settled.dropped = "its Newton model cannot reach the best loss so far"
             return True
-        if any(float(np.max(np.abs(np.asarray(y) - np.asarray(e)))) < near for e in ends):
+        if any(_dist(y, e) < near for e in ends):
             settled.dropped = "it went to the root of an earlier candidate"
             return True
-        if float(np.max(np.abs(y - y_prev))) < xtol:
+        if _dist(y, y_prev) < xtol:
             return True
         pc = run.pair_covariance(level)
         if pc is None:
@@ -831,6 +834,18 @@ def _capped(jacs: np.ndarray) -> np.ndarray:
     return np.clip(jacs, -cap, cap)
 
 
+#: The cluster jackknife in covariance_pair (False: the plain sandwich; ``scripts/coverage.py
+#: --plain-sandwich`` compares the two).
+JACKKNIFE = True
+
+
+def _pair_arrays(jacs, imgs, target, weight):
+    """(J_a, J_b, r_a, r_b) of a pair evaluation, float64, masked; the Jacobians clipped (see CAP)."""
+    Ja, Jb = _capped(np.stack([jacs[i].astype(np.float64) * weight[..., None] for i in (0, 1)]))
+    ra, rb = ((imgs[i].astype(np.float64) - target) * weight for i in (0, 1))
+    return Ja, Jb, ra, rb
+
+
 def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray, step=None):
     """Sandwich covariance for the paired estimating equation J_b^T r_a + J_a^T r_b = 0.
 
@@ -844,8 +859,8 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     each cluster's term g_c is carried there to first order, g_c + A_c step
     (after an accepted Newton step their sum is then ~0). Evaluated off the
     root, the terms also carry the systematic residual J (lens - root), whose
-    spread over clusters would inflate the covariance: by 10% at 64x48 for a
-    start three standard errors off.
+    spread over clusters would inflate the covariance (noticeably at 64x48,
+    48 clusters, for a step of a few standard errors).
 
     The covariance is the cluster jackknife (leave one cluster out, one Newton
     step each: d_c = (A - A_c)^-1 g_c; cov = (G-1)/G sum (d_c - mean)(...)^T).
@@ -855,9 +870,7 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     contribution by what the others leave, and tends to the sandwich as the
     clusters grow many.
     """
-    w = weight
-    Ja, Jb = _capped(np.stack([jacs[i].astype(np.float64) * w[..., None] for i in (0, 1)]))
-    ra, rb = ((imgs[i].astype(np.float64) - target) * w for i in (0, 1))
+    Ja, Jb, ra, rb = _pair_arrays(jacs, imgs, target, weight)
     gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
     gram = 0.5 * (gram + gram.T)
     g = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) + np.einsum("hwck,hwc->hwk", Ja, rb))
@@ -866,7 +879,7 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     if step is not None:
         g = g + Ac @ np.asarray(step, dtype=np.float64)
     cov = _sandwich(2.0 * gram, g.T @ g)
-    if not np.all(np.isfinite(cov)) or len(g) < 8:
+    if not JACKKNIFE or not np.all(np.isfinite(cov)) or len(g) < 8:
         return cov, gram
     rest = Ac.sum(axis=0)[None] - Ac
     with np.errstate(all="ignore"):
@@ -1057,7 +1070,7 @@ def _merge_basins(level, zs, spp, seed, coords, integrator, run, near=COARSE_NEA
     for z in zs:
         lz = loss(z)
         for i, (lk, zk) in enumerate(kept):
-            if float(np.max(np.abs(np.asarray(z) - np.asarray(zk)))) >= near:
+            if _dist(z, zk) >= near:
                 continue
             if loss(0.5 * (np.asarray(z) + np.asarray(zk))) <= max(lz, lk):
                 if lz < lk:
