@@ -11,7 +11,6 @@ to the primal render. Goal: jacobian(edges=True) / render <= 3 (at most 4).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import time
 from pathlib import Path
@@ -51,7 +50,7 @@ def main():
     a = ap.parse_args()
     lens = dict(focus_dist=a.focus_dist, defocus_angle=a.defocus_angle)
     sc = tl.load_scene(EXAMPLES / f"{a.scene}.xml", width=a.width, height=a.height, spp=a.spp, **lens)
-    edge_spp = max(E.MIN_EDGE_SPP, int(math.ceil(E.EDGE_SPP_RATIO * a.spp)))
+    edge_spp = E.edge_spp(a.spp)
     ts = timed({
         "primal render": lambda: tl.render(sc, spp=a.spp, seed=1, **lens),
         "jacobian(edges=False)": lambda: tl.jacobian(sc, spp=a.spp, seed=1, edges=False, **lens),

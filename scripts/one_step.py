@@ -2,15 +2,16 @@
 """The one-step estimator of the final stage against the iterated root, in standard errors.
 
 The fit's final stage starts from the spp/4 refinement, a few standard errors
-from the root of its estimating equation, and accepts its first Newton step
-(the one-step estimator) when that step is shorter than
-``thinlens.fitting.ONE_STEP`` standard errors. This script checks that rule:
-it runs blind fits with the rule off (``ONE_STEP = 0``: the final stage
-iterates until a step moves less than a quarter of a standard error), and for
-each fit prints the length of the final stage's first step and how far the
-one-step estimate lies from the iterated result, both in the result's
-standard errors. A summary gives the largest and median difference for first
-steps within the rule.
+from the root of its estimating equation, and ends at its first Newton step
+shorter than ``thinlens.fitting.ONE_STEP`` standard errors: the point that
+step reaches is the result (the one-step estimator from the point before it).
+This script checks that rule: it runs blind fits with the rule off
+(``ONE_STEP = 0``: the final stage iterates until a step moves less than a
+quarter of a standard error), and for each fit prints the length of the final
+stage's first step, which step the rule would have ended at, and how far that
+one-step estimate lies from the iterated result, in the result's standard
+errors. A summary gives the largest and median difference, and how often the
+first step was within the rule.
 
     python scripts/one_step.py [--seeds 6] [--cases tilted_plane:3.5,2.5 spheres:6.5,3 box_wall:8,2]
 """
@@ -52,18 +53,21 @@ def main(argv=None):
             if len(final) < 2:
                 print(f"{name} {truth} seed {seed}: the final stage settled at its first evaluation", flush=True)
                 continue
-            z0, z1 = np.array(final[0]["params"]), np.array(final[1]["params"])
-            step, diff = (z1 - z0) / se, (z1 - np.array([r.focus_dist, r.defocus_angle])) / se
-            rows.append((float(np.max(np.abs(step))), float(np.max(np.abs(diff)))))
-            print(f"{name} {truth} seed {seed}: first step {np.round(step, 2)} se, one-step minus iterated "
-                  f"{np.round(diff, 3)} se ({len(final)} evaluations)", flush=True)
-    inside = [d for s, d in rows if s < rule]
-    outside = [(s, d) for s, d in rows if s >= rule]
+            zs = [np.array(e["params"]) for e in final] + [np.array([r.focus_dist, r.defocus_angle])]
+            steps = [float(np.max(np.abs((b - a) / se))) for a, b in zip(zs[:-1], zs[1:])]
+            k = next((i for i, s in enumerate(steps) if s < rule), len(steps) - 1)  # the step the rule ends at
+            diff = (zs[k + 1] - zs[-1]) / se
+            rows.append((steps[0], k + 1, float(np.max(np.abs(diff)))))
+            print(f"{name} {truth} seed {seed}: first step {steps[0]:.2f} se, the rule ends after step {k + 1}, "
+                  f"one-step minus iterated {np.round(diff, 3)} se ({len(final)} evaluations)", flush=True)
+    diffs = [d for _, _, d in rows]
     print()
-    print(f"first steps under ONE_STEP = {rule:g} se: {len(inside)} of {len(rows)} fits; one-step minus iterated: "
-          f"largest {max(inside, default=float('nan')):.2f} se, median {float(np.median(inside)) if inside else float('nan'):.2f} se")
-    for s, d in sorted(outside):
-        print(f"  first step {s:.1f} se (iterated): one-step would differ by {d:.2f} se")
+    print(f"ONE_STEP = {rule:g} se: first step within it in {sum(s < rule for s, _, _ in rows)} of {len(rows)} fits, "
+          f"the rule ends after step {', '.join(f'{k}: {sum(kk == k for _, kk, _ in rows)} fits' for k in sorted({kk for _, kk, _ in rows}))}; "
+          f"one-step minus iterated: largest {max(diffs, default=float('nan')):.2f} se, "
+          f"median {float(np.median(diffs)) if diffs else float('nan'):.2f} se")
+    for s, k, d in sorted(rows, key=lambda x: -x[2])[:5]:
+        print(f"  first step {s:.1f} se, ended after step {k}: differs from the iterated result by {d:.2f} se")
     return 0
 
 

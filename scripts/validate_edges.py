@@ -54,7 +54,7 @@ def compare(name, a):
     twin = E.builtin_twin(sc)
     H, W = tl.film_size(sc)
     maps = E.smooth_weight_maps(H, W, 4, seed=7, FMAX=5)
-    edge_spp = max(E.MIN_EDGE_SPP, int(math.ceil(E.EDGE_SPP_RATIO * a.spp)))
+    edge_spp = E.edge_spp(a.spp)
     fd, itr, bd = [], [], []
     t_fd = t_j = t_b = 0.0
     for s in range(a.seeds):
@@ -126,7 +126,7 @@ def fit(a):
     f0, a0 = start["focus_dist"], start["defocus_angle"]
     n_avg = 4
     J_int = np.mean([tl.jacobian(sc, spp=256, seed=s, edges=False, **start)[1] for s in range(n_avg)], axis=0)
-    J_bd = np.mean([E.boundary_jacobian(sc, spp=max(E.MIN_EDGE_SPP, 256 // 16), seed=s)
+    J_bd = np.mean([E.boundary_jacobian(sc, spp=E.edge_spp(256), seed=s)
                     for s in range(n_avg)], axis=0)
     J_fd = np.mean([E.fd_jacobian(twin, f0, a0, 256, seed=s) for s in range(n_avg)], axis=0)
     E.set_twin_lens(twin, **truth)

@@ -61,7 +61,7 @@ def measured():
         twin = E.builtin_twin(sc)
         maps = E.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
         fd, interior, full = [], [], []
-        edge_spp = max(E.MIN_EDGE_SPP, int(np.ceil(E.EDGE_SPP_RATIO * SPP)))
+        edge_spp = E.edge_spp(SPP)
         for s in range(SEEDS):
             fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=SPP, **lens), maps))
             _, j_int = tl.jacobian(sc, spp=SPP, seed=s, edges=False, **lens)

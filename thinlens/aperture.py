@@ -15,6 +15,9 @@ Two maps, both uniform in area on the disk:
     that sample (stateless, deterministic, independent per lane), inside a
     symbolic Dr.Jit loop. Rejected lanes lose the sampler's stratification; the
     expected number of tries is 4/pi.
+
+The edge term's estimator (``thinlens.edges``) draws its lens points with a
+third map, :func:`polar` (not a sensor option).
 """
 from __future__ import annotations
 
@@ -37,6 +40,11 @@ def check_aperture(name: str) -> str:
 def concentric(sample: mi.Point2f) -> mi.Point2f:
     """Unit-disk point from the concentric (Shirley–Chiu) map of ``sample``."""
     return mi.warp.square_to_uniform_disk_concentric(sample)
+
+
+def polar(sample: mi.Point2f) -> mi.Point2f:
+    """Unit-disk point from the polar map r = sqrt(x), phi = 2 pi y (``mi.warp.square_to_uniform_disk``)."""
+    return mi.warp.square_to_uniform_disk(sample)
 
 
 def rejection(sample: mi.Point2f) -> mi.Point2f:

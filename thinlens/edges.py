@@ -41,7 +41,10 @@ camera rays from o through the film points at ±ε and ±4ε pixel along the
 normal, extrapolated to the edge on each side (2 L(ε) - L(4ε): next to a
 smooth rim the radiance varies like √distance); occluded or
 non-discontinuous points give L⁻ ≈ L⁺ and contribute nothing;
-(L⁻ - L⁺)(v·n)/pdf is splatted to the pixel under the point.
+(L⁻ - L⁺)(v·n)/pdf is splatted to the pixel under the point. Sampling, the
+four rays and the splat run in one Dr.Jit kernel (Float64 geometry, float32
+rays), traced with the lens as opaque values: compiled once per film size and
+sample budget, not per lens.
 
 Not handled (documented limits): intersection curves between interpenetrating
 shapes, texture seams of meshes without per-vertex seam splits, shapes other
@@ -58,12 +61,12 @@ import numpy as np
 #: Edge samples per pixel that :func:`boundary_jacobian` draws when called on its own.
 DEFAULT_EDGE_SPP = 16
 #: ``render.jacobian(edges=True)`` draws ``EDGE_SPP_RATIO * spp`` edge samples per pixel
-#: (at least MIN_EDGE_SPP). Both standard errors fall as 1/sqrt(samples), so their ratio is
+#: (:func:`edge_spp`; fractions allowed, at least MIN_EDGE_SAMPLES in all). Both standard errors fall as 1/sqrt(samples), so their ratio is
 #: set by this constant; at 1/16 the edge term's SE measured 0.07-0.12 of the interior
 #: term's on the projections of spheres.xml and box_wall.xml (docs/edges.md, "Budget"):
 #: under 1.5 % of the Jacobian's variance.
 EDGE_SPP_RATIO = 1.0 / 16.0
-MIN_EDGE_SPP = 1
+MIN_EDGE_SAMPLES = 1024
 #: Offset of the radiance rays either side of an edge, in pixels (each side is extrapolated
 #: from eps and 4 eps, see boundary_jacobian). It must be below the projected width of the
 #: thinnest face next to a silhouette, or a crease next to it sees sky on one side (a bias,
@@ -229,14 +232,21 @@ def _polygon_crossing(pa: np.ndarray, pb: np.ndarray):
 # The estimator
 # --------------------------------------------------------------------------
 
-def _disk(xi: np.ndarray) -> np.ndarray:
-    """Uniform unit-disk points from uniform 2D samples (polar map)."""
-    r = np.sqrt(xi[:, 0])
-    phi = 2 * np.pi * xi[:, 1]
-    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+# Geometry shared by the sampling-weight table (numpy, float64) and the estimator (Dr.Jit,
+# Float64): points and vectors are lists of three component arrays, ``xp`` names the array
+# library's functions.
+
+class _NP:
+    sqrt, sin, cos, where = np.sqrt, np.sin, np.cos, np.where
+
+
+class _DR:
+    sqrt, sin, cos, where = dr.sqrt, dr.sin, dr.cos, dr.select
 
 
 class _Camera:
+    """The film's projection and the lens, as scalars (floats; :meth:`opaque` for Dr.Jit kernels)."""
+
     def __init__(self, sensor, f, a):
         film = sensor.film()
         self.W, self.H = (int(v) for v in film.crop_size())
@@ -245,56 +255,80 @@ class _Camera:
                 or abs(M[0, 1]) + abs(M[1, 0]) > 1e-9):
             raise ValueError("edges: unexpected camera projection")
         # film position in [0,1]^2 = A * P + b, P the normalised image position
-        self.A = np.array([M[0, 0], M[1, 1]])
-        self.b = np.array([M[0, 2], M[1, 2]])
-        self.f, self.a = f, a
+        self.A = (float(M[0, 0]), float(M[1, 1]))
+        self.b = (float(M[0, 2]), float(M[1, 2]))
+        self.f, self.a = float(f), float(a)
         self.t = math.tan(a * _DEG / 2)
         self.dt_da = 0.5 * _DEG * (1 + self.t ** 2)
-        self.near = sensor.near_clip
-        self.pix = np.array([self.W, self.H], float) * self.A  # d(pixel)/dP
+        self.near = float(sensor.near_clip)
+        self.pix = (self.W * self.A[0], self.H * self.A[1])  # d(pixel)/dP
+
+    def opaque(self) -> "_Camera":
+        """A copy whose lens-dependent scalars are opaque Dr.Jit Float64 values: kernels traced
+        with it are compiled once, not once per lens (literals would be baked into the kernel)."""
+        c = object.__new__(_Camera)
+        c.__dict__.update(self.__dict__)
+        op = lambda v: dr.opaque(mi.Float64, v)  # noqa: E731
+        c.A, c.b, c.pix = tuple(map(op, self.A)), tuple(map(op, self.b)), tuple(map(op, self.pix))
+        c.f, c.t, c.dt_da, c.near = op(self.f), op(self.t), op(self.dt_da), op(self.near)
+        return c
 
     def project(self, x, u):
-        """Pixel position of camera-space points x seen from lens points f t u."""
-        z = x[:, 2:3]
-        P = x[:, :2] / z + self.t * (1 - self.f / z) * u
-        return P * self.pix + self.b * [self.W, self.H]
+        """Pixel position (px, py) of camera-space points x seen from lens points f t u."""
+        s = self.t * (1 - self.f / x[2])
+        return [(x[i] / x[2] + s * u[i]) * self.pix[i] + self.b[i] * (self.W, self.H)[i] for i in (0, 1)]
+
+    def direction(self, p, o):
+        """Direction (camera space, not normalised) of the ray from lens point o through pixel position p.
+
+        The ray passes through the pixel position's point on the focal plane z = f.
+        """
+        q = [self.f * ((p[i] / (self.W, self.H)[i] - self.b[i]) / self.A[i]) for i in (0, 1)] + [self.f]
+        return [q[i] - o[i] for i in range(3)]
 
     def possibly_visible(self, x, margin_pix=2.0):
-        """Points that some lens point may see on the film (z > near, projection within CoC + margin)."""
+        """numpy (n, 3) points that some lens point may see on the film (z > near, within CoC + margin)."""
         z = x[:, 2]
         ok = z > self.near
         zs = np.where(ok, z, 1.0)
-        p0 = self.project(x, np.zeros((len(x), 2)))
-        coc = self.t * np.abs(1 - self.f / zs)[:, None] * np.abs(self.pix) + margin_pix
+        p0 = np.stack(self.project([x[:, 0], x[:, 1], zs], [0.0, 0.0]), axis=1)
+        coc = self.t * np.abs(1 - self.f / zs)[:, None] * np.abs(np.array(self.pix)) + margin_pix
         inside = np.all((p0 > -coc) & (p0 < np.array([self.W, self.H]) + coc), axis=1)
         return ok & inside
 
 
-def _element_table(cv: _Curves, cam: _Camera, K=256):
+def _element_table(cv: _Curves, cam: _Camera, K=256, chunk=256):
     """Per curve: parameter range (segments clipped to where they can be seen) and sampling weight."""
     elems = []  # (kind, index, q0, q1, weight)
     qs = (np.arange(K) + 0.5) / K
-    u0 = np.zeros((K, 2))
     for i, (c, R) in enumerate(cv.spheres):
         d = np.linalg.norm(c)
         if d <= R * (1 + 1e-6):
             continue
-        x = _rim(c[None], R, np.zeros((1, 3)), qs)[0]
-        elems.append(("sphere", i, 0.0, 1.0, _visible_length(x, cam, u0, closed=True)))
+        x, _ = _rim(list(c), R, [0.0, 0.0, 0.0], qs, _NP)
+        elems.append((_SPHERE, i, 0.0, 1.0, float(_visible_lengths(np.stack(x, axis=1)[None], cam, closed=True)[0])))
     for i, (c, e1, e2) in enumerate(cv.circles):
         phi = 2 * np.pi * qs[:, None]
         x = c + np.cos(phi) * e1 + np.sin(phi) * e2
-        elems.append(("circle", i, 0.0, 1.0, _visible_length(x, cam, u0, closed=True)))
+        elems.append((_CIRCLE, i, 0.0, 1.0, float(_visible_lengths(x[None], cam, closed=True)[0])))
+    # Segments, ``chunk`` at a time: the visible part of each on a dense set of points, then its length.
     dense = np.linspace(0.0, 1.0, 2049)
-    for i, s in enumerate(cv.segs):
-        p0, p1 = s[0:3], s[3:6]
-        x = p0 + dense[:, None] * (p1 - p0)
-        vis = np.flatnonzero(cam.possibly_visible(x))
-        if len(vis) == 0:
+    lin = np.linspace(0.0, 1.0, K)
+    segs = np.asarray(cv.segs, dtype=np.float64).reshape(-1, 13)
+    for s0 in range(0, len(segs), chunk):
+        p0, p1 = segs[s0:s0 + chunk, 0:3, None], segs[s0:s0 + chunk, 3:6, None]  # (m, 3, 1)
+        x = np.swapaxes(p0 + dense * (p1 - p0), 1, 2)  # (m, dense, 3)
+        vis = cam.possibly_visible(x.reshape(-1, 3)).reshape(len(x), -1)
+        seen = np.flatnonzero(vis.any(axis=1))
+        if len(seen) == 0:
             continue
-        q0, q1 = dense[max(vis[0] - 1, 0)], dense[min(vis[-1] + 1, len(dense) - 1)]
-        xq = p0 + (q0 + (q1 - q0) * np.linspace(0, 1, K))[:, None] * (p1 - p0)
-        elems.append(("seg", i, q0, q1, _visible_length(xq, cam, u0[:K], closed=False)))
+        first = np.argmax(vis[seen], axis=1)
+        last = len(dense) - 1 - np.argmax(vis[seen, ::-1], axis=1)
+        q0, q1 = dense[np.maximum(first - 1, 0)], dense[np.minimum(last + 1, len(dense) - 1)]
+        tau = q0[:, None] + (q1 - q0)[:, None] * lin  # (m', K)
+        xq = np.swapaxes(p0[seen] + tau[:, None, :] * (p1[seen] - p0[seen]), 1, 2)
+        for i, a, b, w in zip(seen, q0, q1, _visible_lengths(xq, cam, closed=False)):
+            elems.append((_SEG, s0 + int(i), float(a), float(b), float(w)))
     if not elems:
         return elems
     w = np.array([e[4] for e in elems])
@@ -302,162 +336,189 @@ def _element_table(cv: _Curves, cam: _Camera, K=256):
     return [(k, i, q0, q1, max(wi, floor)) for (k, i, q0, q1, _), wi in zip(elems, w)]
 
 
-def _visible_length(x, cam, u0, closed):
-    vis = cam.possibly_visible(x, margin_pix=2.0)
-    zsafe = np.where((x[:, 2] > cam.near)[:, None], x, np.array([0.0, 0.0, 1.0]))
-    p = cam.project(zsafe, u0)
+def _visible_lengths(x, cam, closed):
+    """On-screen length (pixels, seen from the lens centre) of the possibly visible parts of m polylines x (m, K, 3)."""
+    m, K = x.shape[:2]
+    flat = x.reshape(-1, 3)
+    vis = cam.possibly_visible(flat, margin_pix=2.0).reshape(m, K)
+    zsafe = np.where((flat[:, 2] > cam.near)[:, None], flat, np.array([0.0, 0.0, 1.0]))
+    p = np.stack(cam.project([zsafe[:, 0], zsafe[:, 1], zsafe[:, 2]], [0.0, 0.0]), axis=1).reshape(m, K, 2)
     if closed:
-        seg = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
-        ok = vis & np.roll(vis, -1)
+        seg = np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2)
+        ok = vis & np.roll(vis, -1, axis=1)
     else:
-        seg = np.linalg.norm(p[1:] - p[:-1], axis=1)
-        ok = vis[1:] & vis[:-1]
-    return float(np.sum(seg[ok]))
+        seg = np.linalg.norm(p[:, 1:] - p[:, :-1], axis=2)
+        ok = vis[:, 1:] & vis[:, :-1]
+    return np.sum(np.where(ok, seg, 0.0), axis=1)
 
 
-def _rim(c, R, o, q):
+def _rim(c, R, o, q, xp):
     """Rim (silhouette circle) of spheres (c, R) seen from points o, at parameters q in [0,1).
 
-    Returns x (n,3) and dx/dq (n,3). Rim: centre c - (R^2/d) w, radius R sqrt(1 - R^2/d^2),
-    in the plane normal to w = (c - o)/d.
+    Returns x and dx/dq (component lists). Rim: centre c - (R^2/d) w, radius
+    R sqrt(1 - R^2/d^2), in the plane normal to w = (c - o)/d.
     """
-    v = c - o
-    d = np.linalg.norm(v, axis=-1, keepdims=True)
-    w = v / d
-    m = c - (R * R / d) * w
-    rho = R * np.sqrt(np.maximum(1 - (R / d) ** 2, 0.0))
+    v = [c[i] - o[i] for i in range(3)]
+    d = xp.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    w = [vi / d for vi in v]
+    m = [c[i] - (R * R / d) * w[i] for i in range(3)]
+    r2 = (R / d) * (R / d)
+    rho = R * xp.sqrt(xp.where(r2 < 1, 1 - r2, 0.0))
     # orthonormal frame (Duff et al.)
-    sign = np.where(w[..., 2:3] >= 0, 1.0, -1.0)
-    aa = -1.0 / (sign + w[..., 2:3])
-    bb = w[..., 0:1] * w[..., 1:2] * aa
-    e1 = np.concatenate([1 + sign * w[..., 0:1] ** 2 * aa, sign * bb, -sign * w[..., 0:1]], axis=-1)
-    e2 = np.concatenate([bb, sign + w[..., 1:2] ** 2 * aa, -w[..., 1:2]], axis=-1)
-    phi = 2 * np.pi * np.asarray(q)[..., None]
-    x = m + rho * (np.cos(phi) * e1 + np.sin(phi) * e2)
-    dx = 2 * np.pi * rho * (-np.sin(phi) * e1 + np.cos(phi) * e2)
+    sign = xp.where(w[2] >= 0, 1.0, -1.0)
+    aa = -1.0 / (sign + w[2])
+    bb = w[0] * w[1] * aa
+    e1 = [1 + sign * w[0] * w[0] * aa, sign * bb, -sign * w[0]]
+    e2 = [bb, sign + w[1] * w[1] * aa, -w[1]]
+    phi = 2 * math.pi * q
+    cp, sp = xp.cos(phi), xp.sin(phi)
+    x = [m[i] + rho * (cp * e1[i] + sp * e2[i]) for i in range(3)]
+    dx = [2 * math.pi * rho * (cp * e2[i] - sp * e1[i]) for i in range(3)]
     return x, dx
 
 
-def _edge_samples(cv, cam, elems, n, rng):
-    """Draw n edge samples: lens points, film points, normals and the two velocity weights."""
-    w = np.array([e[4] for e in elems])
-    cdf = np.concatenate([[0.0], np.cumsum(w)])
-    total = cdf[-1]
-    # stratified 1D sample along all curves, and an independent uniform lens point
-    # in order along the curves (coherent rays), the lens points carry the randomness of the pairing
-    xi = (np.arange(n) + rng.random(n)) / n * total
-    k = np.clip(np.searchsorted(cdf, xi, side="right") - 1, 0, len(elems) - 1)
-    qloc = np.clip((xi - cdf[k]) / w[k], 0.0, 1.0)
-    prob = w[k] / total
-    # jittered lens samples, randomly paired with the curve samples
-    m = int(math.ceil(math.sqrt(n)))
-    cell = rng.permutation(m * m)[:n]
-    xu = np.stack([(cell // m + rng.random(n)) / m, (cell % m + rng.random(n)) / m], axis=1)
-    u = _disk(xu)
-    o = np.concatenate([cam.f * cam.t * u, np.zeros((n, 1))], axis=1)
-
-    x = np.zeros((n, 3))
-    dx = np.zeros((n, 3))
-    active = np.ones(n, bool)
-    kinds = np.array([e[0] for e in elems])
-    idx = np.array([e[1] for e in elems])
-    q0 = np.array([e[2] for e in elems])
-    q1 = np.array([e[3] for e in elems])
-    if cv.spheres:
-        sel = kinds[k] == "sphere"
-        C = np.array([s[0] for s in cv.spheres])[idx[k[sel]]]
-        R = np.array([s[1] for s in cv.spheres])[idx[k[sel]]][:, None]
-        x[sel], dx[sel] = _rim(C, R, o[sel], qloc[sel])
-        active[sel] &= np.linalg.norm(C - o[sel], axis=1) > R[:, 0]
-    if cv.circles:
-        sel = kinds[k] == "circle"
-        T = np.array([np.concatenate(c) for c in cv.circles])[idx[k[sel]]]
-        phi = 2 * np.pi * qloc[sel][:, None]
-        x[sel] = T[:, 0:3] + np.cos(phi) * T[:, 3:6] + np.sin(phi) * T[:, 6:9]
-        dx[sel] = 2 * np.pi * (-np.sin(phi) * T[:, 3:6] + np.cos(phi) * T[:, 6:9])
-    if cv.segs:
-        sel = kinds[k] == "seg"
-        S = np.array(cv.segs)[idx[k[sel]]]
-        a, b = q0[k[sel]][:, None], q1[k[sel]][:, None]
-        tau = a + (b - a) * qloc[sel][:, None]
-        x[sel] = S[:, 0:3] + tau * (S[:, 3:6] - S[:, 0:3])
-        dx[sel] = (b - a) * (S[:, 3:6] - S[:, 0:3])
-        # a smooth mesh edge is a discontinuity only where it is a silhouette from o
-        rel = S[:, 0:3] - o[sel]
-        sa = np.sum(S[:, 6:9] * rel, axis=1)
-        sb = np.sum(S[:, 9:12] * rel, axis=1)
-        flag = S[:, 12]
-        sil = sa * sb < 0
-        hidden = (sa > 0) & (sb > 0)  # both faces away from o (flag 2: closed, outward normals)
-        active[sel] &= sil | (flag == 1) | ((flag == 2) & ~hidden)
-
-    z = x[:, 2]
-    active &= z > cam.near
-    zs = np.where(active, z, 1.0)[:, None]
-    s_pix = cam.project(np.where(active[:, None], x, [0.0, 0.0, 1.0]), u)
-    # image tangent (pixels per unit q) and film velocities (pixels per unit parameter)
-    dP = (dx[:, :2] - (x[:, :2] - cam.f * cam.t * u) * dx[:, 2:3] / zs) / zs
-    T = dP * cam.pix
-    v_f = (-cam.t * u / zs) * cam.pix
-    v_a = (cam.dt_da * (1 - cam.f / zs) * u) * cam.pix
-    tl = np.linalg.norm(T, axis=1)
-    active &= tl > 0
-    active &= (s_pix[:, 0] >= 0) & (s_pix[:, 0] < cam.W) & (s_pix[:, 1] >= 0) & (s_pix[:, 1] < cam.H)
-    nrm = np.stack([-T[:, 1], T[:, 0]], axis=1) / np.maximum(tl, 1e-30)[:, None]
-    # (v . n) |T| / pdf, pdf = prob of the element (q uniform in [0,1] on it)
-    g = np.stack([T[:, 0] * v_f[:, 1] - T[:, 1] * v_f[:, 0],
-                  T[:, 0] * v_a[:, 1] - T[:, 1] * v_a[:, 0]], axis=1) / prob[:, None]
-    keep = np.flatnonzero(active)
-    return dict(o=o[keep], s_pix=s_pix[keep], n=nrm[keep], g=g[keep])
+_SPHERE, _CIRCLE, _SEG = 0, 1, 2
 
 
-def _bucket(n: int) -> int:
-    """n rounded up to one of four sizes per octave (at least 1024).
-
-    Mitsuba's sampler bakes the wavefront size into the kernel: with a size of
-    its own for every call (the number of edge samples varies), the radiance
-    kernel would be compiled anew each time (~0.5 s); padded to these sizes it
-    is compiled once per bucket.
-    """
-    if n <= 1024:
-        return 1024
-    step = 1 << (int(n).bit_length() - 3)
-    return -(-int(n) // step) * step
-
-
-def _jit_float(x: np.ndarray):
-    """A Dr.Jit Float from a 1-D numpy array, via a 64-byte aligned copy.
+def _aligned(x: np.ndarray, dtype):
+    """A Dr.Jit array of ``dtype`` from a 1-D numpy array, via a 64-byte aligned copy.
 
     Dr.Jit compiles a load from an unaligned array differently from an aligned
     one: numpy's own alignment (which varies between allocations) would make a
     new kernel (a cache miss, ~0.5 s) whenever it changes.
     """
-    buf = np.empty(x.size + 16, np.float32)
-    off = (-buf.ctypes.data % 64) // 4
+    np_dtype = np.uint32 if dtype is mi.UInt32 else np.float64
+    buf = np.empty(x.size + 16, np_dtype)
+    off = (-buf.ctypes.data % 64) // buf.itemsize
     out = buf[off: off + x.size]
     out[:] = x
-    return mi.Float(out)
+    return dtype(out)
 
 
-def _radiance(scene, sensor, integrator, cam, o, s_pix, seed):
-    """Radiance of the camera rays from lens points o (camera space) through film points s_pix."""
-    n = len(o)
-    s01 = s_pix / [cam.W, cam.H]
-    P = (s01 - cam.b) / cam.A
-    q = np.concatenate([cam.f * P, np.full((n, 1), cam.f)], axis=1)
-    d = q - o
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    m = _bucket(n)  # padded with copies of the first ray, whose results are dropped
-    pad = np.zeros(m - n, dtype=np.int64)
-    o, d = np.concatenate([o, o[pad]]), np.concatenate([d, d[pad]])
-    lens_p = mi.Point3f(*[_jit_float(o[:, i]) for i in range(3)])
-    dv = mi.Vector3f(*[_jit_float(d[:, i]) for i in range(3)])
+class _Tables:
+    """The curves and their sampling table as Dr.Jit arrays, for gathers in the estimator's kernel.
+
+    Tables are padded (at least two rows; the CDF to a power of two, so that the
+    binary search's length, baked into the kernel, changes only when the
+    number of visible curves crosses one).
+    """
+
+    def __init__(self, cv: _Curves, elems):
+        def cols(rows, width):
+            a = np.zeros((max(len(rows), 2), width))
+            if rows:
+                a[:len(rows)] = np.asarray(rows, dtype=np.float64).reshape(len(rows), width)
+            return [_aligned(a[:, j], mi.Float64) for j in range(width)]
+        w = np.array([e[4] for e in elems], dtype=np.float64)
+        cdf = np.concatenate([[0.0], np.cumsum(w)])
+        self.total = float(cdf[-1])
+        self.size = 1 << int(len(cdf)).bit_length()
+        pad = lambda a, v: np.concatenate([a, np.full(self.size - len(a), v)])  # noqa: E731
+        self.cdf = _aligned(pad(cdf, np.inf), mi.Float64)
+        self.w = _aligned(pad(w, 1.0), mi.Float64)
+        self.q0 = _aligned(pad(np.array([e[2] for e in elems]), 0.0), mi.Float64)
+        self.q1 = _aligned(pad(np.array([e[3] for e in elems]), 1.0), mi.Float64)
+        self.kind = _aligned(pad(np.array([e[0] for e in elems], float), 0), mi.UInt32)
+        self.idx = _aligned(pad(np.array([e[1] for e in elems], float), 0), mi.UInt32)
+        self.last = len(elems) - 1
+        self.spheres = cols([np.concatenate([c, [R]]) for c, R in cv.spheres], 4) if cv.spheres else None
+        self.circles = cols([np.concatenate(c) for c in cv.circles], 9) if cv.circles else None
+        self.segs = cols(cv.segs, 13) if cv.segs else None
+
+
+def _edge_points(tabs: _Tables, cam: _Camera, n: int, sampler, perm_seed):
+    """n edge samples (Dr.Jit): lens points o, film points, normals, velocity weights g and a mask.
+
+    A stratified 1D sample along all curves together (in order along them:
+    coherent rays), weighted by on-screen length, and a lens point from the
+    polar map of a jittered m x m grid cell, cells randomly paired with the
+    curve samples (a Kensler permutation).
+    """
+    from .aperture import polar
+    F, U = mi.Float64, mi.UInt32
+    i = dr.arange(U, n)
+    total = dr.opaque(F, tabs.total)
+    xi = (F(i) + F(sampler.next_1d())) * (total / n)
+    count = dr.binary_search(0, tabs.size, lambda j: dr.gather(F, tabs.cdf, j) <= xi)
+    k = dr.minimum(dr.maximum(count, 1) - 1, dr.opaque(U, tabs.last))
+    w_k = dr.gather(F, tabs.w, k)
+    qloc = dr.clip((xi - dr.gather(F, tabs.cdf, k)) / w_k, 0.0, 1.0)
+    prob = w_k / total
+    m = int(math.ceil(math.sqrt(n)))
+    cell = mi.permute_kensler(i, m * m, perm_seed)
+    jit = sampler.next_2d()
+    u = polar(mi.Point2f((mi.Float(cell // m) + jit.x) / m, (mi.Float(cell % m) + jit.y) / m))
+    u = [F(u.x), F(u.y)]
+    o = [cam.f * cam.t * u[0], cam.f * cam.t * u[1], F(0.0)]
+
+    kind, idx = dr.gather(U, tabs.kind, k), dr.gather(U, tabs.idx, k)
+    x, dx = [F(0.0)] * 3, [F(0.0)] * 3
+    active = mi.Bool(True)
+
+    def take(sel, xs, dxs):
+        return [dr.select(sel, a, b) for a, b in zip(xs, x)], [dr.select(sel, a, b) for a, b in zip(dxs, dx)]
+    if tabs.spheres is not None:
+        sel = kind == _SPHERE
+        S = [dr.gather(F, col, idx, sel) for col in tabs.spheres]
+        x, dx = take(sel, *_rim(S[0:3], S[3], o, qloc, _DR))
+        d2 = sum((S[j] - o[j]) * (S[j] - o[j]) for j in range(3))
+        active &= ~sel | (d2 > S[3] * S[3])
+    if tabs.circles is not None:
+        sel = kind == _CIRCLE
+        T = [dr.gather(F, col, idx, sel) for col in tabs.circles]
+        cp, sp = dr.cos(2 * math.pi * qloc), dr.sin(2 * math.pi * qloc)
+        x, dx = take(sel, [T[j] + cp * T[3 + j] + sp * T[6 + j] for j in range(3)],
+                     [2 * math.pi * (cp * T[6 + j] - sp * T[3 + j]) for j in range(3)])
+    if tabs.segs is not None:
+        sel = kind == _SEG
+        S = [dr.gather(F, col, idx, sel) for col in tabs.segs]
+        a, b = dr.gather(F, tabs.q0, k), dr.gather(F, tabs.q1, k)
+        tau = a + (b - a) * qloc
+        x, dx = take(sel, [S[j] + tau * (S[3 + j] - S[j]) for j in range(3)],
+                     [(b - a) * (S[3 + j] - S[j]) for j in range(3)])
+        # a smooth mesh edge is a discontinuity only where it is a silhouette from o
+        sa = sum(S[6 + j] * (S[j] - o[j]) for j in range(3))
+        sb = sum(S[9 + j] * (S[j] - o[j]) for j in range(3))
+        flag = S[12]
+        sil = sa * sb < 0
+        hidden = (sa > 0) & (sb > 0)  # both faces away from o (flag 2: closed, outward normals)
+        active &= ~sel | sil | (flag == 1) | ((flag == 2) & ~hidden)
+
+    active &= x[2] > cam.near
+    zs = dr.select(active, x[2], 1.0)
+    xs = [dr.select(active, x[0], 0.0), dr.select(active, x[1], 0.0), zs]
+    s_pix = cam.project(xs, u)
+    # image tangent (pixels per unit q) and film velocities (pixels per unit parameter)
+    T = [(dx[j] - (xs[j] - cam.f * cam.t * u[j]) * dx[2] / zs) / zs * cam.pix[j] for j in (0, 1)]
+    v_f = [(-cam.t * u[j] / zs) * cam.pix[j] for j in (0, 1)]
+    v_a = [(cam.dt_da * (1 - cam.f / zs) * u[j]) * cam.pix[j] for j in (0, 1)]
+    tl = dr.sqrt(T[0] * T[0] + T[1] * T[1])
+    active &= (tl > 0) & (s_pix[0] >= 0) & (s_pix[0] < cam.W) & (s_pix[1] >= 0) & (s_pix[1] < cam.H)
+    inv = 1.0 / dr.maximum(tl, 1e-30)
+    nrm = [-T[1] * inv, T[0] * inv]
+    # (v . n) |T| / pdf, pdf = prob of the element (q uniform in [0,1] on it)
+    g = [(T[0] * v[1] - T[1] * v[0]) / prob for v in (v_f, v_a)]
+    return o, s_pix, nrm, g, active
+
+
+def _radiance(scene, sensor, integrator, cam, o, p, n, seed, active):
+    """Radiance (Color3f) of the camera rays from lens points o (camera space) through pixel positions p.
+
+    The sampler is seeded alike on every call: rays of one sample share their random numbers.
+    """
     sampler = mi.load_dict({"type": "independent", "sample_count": 1})
-    sampler.seed(dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF), m)  # opaque: one kernel for every seed
-    wav, _ = sensor.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f, m), sampler.next_1d(), True)
-    ray = sensor._world_ray(lens_p, dv, mi.Float(0.0), wav)
-    spec, _, _ = integrator.sample(scene, sampler, mi.RayDifferential3f(ray), None, True)
-    return np.array(spec, dtype=np.float64).T[:n]
+    sampler.seed(seed, n)
+    d = cam.direction(p, o)
+    wav, _ = sensor.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f, n), sampler.next_1d(), active)
+    ray = sensor._world_ray(mi.Point3f(*[mi.Float(c) for c in o]),
+                            dr.normalize(mi.Vector3f(*[mi.Float(c) for c in d])), mi.Float(0.0), wav)
+    spec, _, _ = integrator.sample(scene, sampler, mi.RayDifferential3f(ray), None, active)
+    return spec
+
+
+def edge_spp(spp: int) -> float:
+    """Edge samples per pixel that ``render.jacobian(edges=True)`` draws for ``spp`` primal samples."""
+    return EDGE_SPP_RATIO * spp
 
 
 def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, spp=DEFAULT_EDGE_SPP,
@@ -466,19 +527,25 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
 
     ``scene``: a scene loaded with :func:`thinlens.load_scene`; ``sensor`` its
     dr_thinlens sensor (default: the first); ``focus_dist``/``defocus_angle``
-    set the lens first when given. ``spp``: edge samples per pixel (the
-    estimator draws ``spp * W * H`` samples along the scene's discontinuity
+    set the lens first when given. ``spp``: edge samples per pixel, a positive
+    number, fractions allowed (the estimator draws ``ceil(spp * W * H)``
+    samples, at least MIN_EDGE_SAMPLES, along the scene's discontinuity
     curves); ``seed`` fixes its random numbers. The radiance either side of
     an edge comes from ``integrator`` (default: the scene's). Add the result
     to the interior term of :func:`thinlens.render.jacobian` (which does so
     by default).
+
+    Sampling, the four radiance rays of each sample and the splat to pixels
+    run in one Dr.Jit kernel per batch of ``max_batch`` samples; the lens enters it
+    as opaque values, so one kernel serves every lens of a film size and budget.
     """
-    from .render import _check_spp, set_lens, sensor_of
+    from .render import set_lens, sensor_of
     if sensor is None:
         sensor = sensor_of(scene)
     if focus_dist is not None or defocus_angle is not None:
         set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
-    spp = _check_spp(spp)
+    if not (isinstance(spp, (int, float)) and math.isfinite(spp) and spp > 0):
+        raise ValueError(f"spp: edge samples per pixel must be a positive number, got {spp!r}")
     f = float(sensor.focus_dist[0])
     a = float(sensor.defocus_angle[0])
     integrator = integrator or scene.integrator()
@@ -492,34 +559,37 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
     elems = _element_table(cv, cam)
     if not elems:
         return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
-    rng = np.random.default_rng([int(seed), 0x5EED])
-    n_total = spp * cam.W * cam.H
+    tabs = _Tables(cv, elems)
+    camo = cam.opaque()
+    n_total = max(MIN_EDGE_SAMPLES, int(math.ceil(spp * cam.W * cam.H)))
     eps = EPS_PIX
-    batch = 0
     with dr.suspend_grad():
-        for start in range(0, n_total, max_batch):
+        acc = [[dr.zeros(mi.Float64, cam.H * cam.W) for _ in range(2)] for _ in range(C)]
+        for batch, start in enumerate(range(0, n_total, max_batch)):
             n = min(max_batch, n_total - start)
-            smp = _edge_samples(cv, cam, elems, n, rng)
-            if len(smp["o"]) == 0:
-                continue
-            rseed = int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, batch)[0])
+            seeds = [dr.opaque(mi.UInt32, int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, 3 * batch + j)[0]))
+                     for j in range(3)]
+            sampler = mi.load_dict({"type": "independent", "sample_count": 1})
+            sampler.seed(seeds[0], n)
+            o, p, nrm, g, active = _edge_points(tabs, camo, n, sampler, seeds[1])
+            rseed = seeds[2]
             # Each side's limit value at the edge, extrapolated from offsets eps and 4 eps:
             # next to a smooth occluder's rim the image-space radiance varies like sqrt(distance)
             # (the surface is foreshortened to zero width there), so L(eps) = L(0) + c sqrt(eps)
             # + O(eps) and 2 L(eps) - L(4 eps) = L(0) + O(eps). All four rays use the same
             # random numbers (correlated: a low-variance difference).
-            def side(sign):
-                near = _radiance(scene, sensor, integrator, cam, smp["o"], smp["s_pix"] + sign * eps * smp["n"], rseed)
-                far = _radiance(scene, sensor, integrator, cam, smp["o"], smp["s_pix"] + sign * 4 * eps * smp["n"], rseed)
-                return 2.0 * near - far
-            dL = (side(-1.0) - side(+1.0)) / n_total
-            pix = (np.floor(smp["s_pix"][:, 1]).astype(np.int64) * cam.W
-                   + np.floor(smp["s_pix"][:, 0]).astype(np.int64))
+            def L(offset):
+                q = [p[j] + offset * nrm[j] for j in (0, 1)]
+                return _radiance(scene, sensor, integrator, camo, o, q, n, rseed, active)
+            dL = (2.0 * L(-eps) - L(-4 * eps)) - (2.0 * L(eps) - L(4 * eps))
+            pix = mi.UInt32(dr.floor(p[1])) * cam.W + mi.UInt32(dr.floor(p[0]))
             for c in range(C):
                 for j in range(2):
-                    out[:, c, j] += np.bincount(pix, weights=dL[:, c] * smp["g"][:, j],
-                                                minlength=cam.H * cam.W)
-            batch += 1
+                    dr.scatter_reduce(dr.ReduceOp.Add, acc[c][j], mi.Float64(dL[c]) * g[j] / n_total, pix, active)
+            dr.eval(acc)  # one kernel: samples, the four radiance rays, the splat
+        for c in range(C):
+            for j in range(2):
+                out[:, c, j] = np.array(acc[c][j])
     return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
 
 

@@ -30,9 +30,9 @@ The data's way through :func:`fit`:
    spp with fresh seeds. The first ends when a step moves both parameters
    by less than half their standard errors: the statistical precision, not
    a float tolerance, decides when to stop. The final stage starts within a
-   few standard errors of its root, and its first Newton step is the
-   result (the one-step estimator) unless that step is long; then it
-   iterates to a quarter of a standard error.
+   few standard errors of its root and ends at its first Newton step
+   shorter than ONE_STEP standard errors: the point that step reaches is
+   the result (the one-step estimator), not evaluated again.
 7. **Uncertainty.** The cluster jackknife (8x8-pixel clusters, for pixel
    filters that correlate neighbours; see :func:`covariance_pair`) of the
    last evaluation's estimating equation, from its two Jacobians and
@@ -610,12 +610,13 @@ def _coarse_settled(run: _Run, ends, xtol=COARSE_XTOL, near=COARSE_NEAR, flat=CO
 #: estimator (below) takes it from there.
 REFINE_FRAC = 0.5
 
-#: The final stage's first Newton step is accepted (the one-step estimator, see _within_noise)
-#: when it moves both parameters by less than ONE_STEP standard errors. Measured by
-#: ``scripts/one_step.py`` (30 blind fits, three examples, five lenses): 27 first steps were
-#: under 8; there the one-step and the iterated results differ by 0.12 standard errors (median),
-#: at most 0.94 on the spheres where the iterates themselves circle over about one (edges make
-#: the fixed-seed render piecewise constant); first steps of 8.4-15 would have differed by 0.2-1.
+#: The final stage ends at its first Newton step that moves both parameters by less than
+#: ONE_STEP standard errors; the point it reaches is the result (the one-step estimator, see
+#: _within_noise). Measured by ``scripts/one_step.py`` (30 blind fits, three examples, five
+#: lenses): the first step was under 8 in 26, the second in the other 4; the one-step and the
+#: iterated results differ by 0.12 standard errors (median), at most 1.2 on the spheres, where
+#: the iterates themselves circle over about one (edges make the fixed-seed render piecewise
+#: constant).
 ONE_STEP = 8.0
 
 
@@ -630,13 +631,16 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
     within the noise instead of landing on it; the mean of those iterates
     (internal units) is then left in ``settled.mean`` as the stage's result.
 
-    ``one_step`` > 0: the stage's first step is accepted when it moves both
-    parameters by less than ``one_step`` standard errors. This is the one-step
-    estimator (Le Cam): from a start already within a few standard errors of
-    the root, one Newton step of an unbiased estimating equation has the
-    root's first-order error, and what it leaves is second order in the step
-    (at a few standard errors of a fraction of a percent, far below one
-    standard error). The second evaluation that would only confirm it is saved.
+    ``one_step`` > 0: the stage ends at its first step that moves both
+    parameters by less than ``one_step`` standard errors (``frac`` is then
+    not used), and the point that step reaches is the result. This is the
+    one-step estimator (Le Cam): from a point already within a few standard
+    errors of the root, one Newton step of an unbiased estimating equation has
+    the root's first-order error, and what it leaves is second order in the
+    step (at a few standard errors of a fraction of a percent, far below one
+    standard error). The evaluation that would only confirm it is saved; a
+    longer step (the stage started further out) is taken and tested again
+    from where it lands.
 
     ``floor`` (:meth:`_Run.pair_loss`) of the best candidate so far, at the
     same seeds: after its first evaluation a candidate that cannot reach it
@@ -664,7 +668,7 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
             return False
         cov = pc[0]
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(2, np.inf)
-        if np.all(np.abs(b - a) < (one_step if len(seen) == 1 and one_step > 0 else frac) * se):
+        if np.all(np.abs(b - a) < (one_step if one_step > 0 else frac) * se):
             return True
         recent = np.array(seen[-window:])
         if len(recent) == window and bool(np.all(np.ptp(recent, axis=0) < band * se)):
@@ -1007,7 +1011,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         z = zs[0]
 
         # Stage C: the final spp with fresh seeds (for least squares: two renders of spp each), until
-        # a step moves less than a quarter of a standard error.
+        # a step moves less than ONE_STEP standard errors (the one-step estimator).
         z, ok, msg = stages.refine(full, z, spp, 40, "final", frac=0.25, each=spp, one_step=ONE_STEP)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):

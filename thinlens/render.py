@@ -237,8 +237,7 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     ``edges=True`` (default) the boundary term of primary visibility -- occlusion
     edges and creases moving across the pixels as the lens changes -- is added,
     estimated by :func:`thinlens.edges.boundary_jacobian` with
-    ``edges.EDGE_SPP_RATIO * spp`` edge samples per pixel (at least
-    ``edges.MIN_EDGE_SPP``) and the same integrator for the radiance either side
+    ``edges.edge_spp(spp)`` edge samples per pixel and the same integrator for the radiance either side
     of an edge (see docs/edges.md). ``edges=False`` gives the interior term only,
     which is biased wherever silhouettes are visible.
 
@@ -313,8 +312,7 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
         p.update()
     if edges:
         from . import edges as _edges
-        edge_spp = max(_edges.MIN_EDGE_SPP, int(math.ceil(_edges.EDGE_SPP_RATIO * n_spp)))
-        jac = jac + _edges.boundary_jacobian(scene, s, spp=edge_spp, seed=int(seed), integrator=integ)
+        jac = jac + _edges.boundary_jacobian(scene, s, spp=_edges.edge_spp(n_spp), seed=int(seed), integrator=integ)
     if not (np.all(np.isfinite(out)) and np.all(np.isfinite(jac))):
         raise FloatingPointError("jacobian produced non-finite values")
     return out, jac
