@@ -625,11 +625,14 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
     """A ``settled`` test for the paired Newton stages, from the covariance of the last evaluation (covariance_pair).
 
     Settled when the last step moved both parameters by less than ``frac`` of
-    their standard errors, or when the last ``window`` iterates stay within
-    ``band`` standard errors: with fixed seeds the render is piecewise constant
-    in the lens (samples cross silhouettes), and Newton may circle its root
-    within the noise instead of landing on it; the mean of those iterates
-    (internal units) is then left in ``settled.mean`` as the stage's result.
+    their standard errors; when the iterate comes back to within ``frac``
+    standard errors of where it was two steps before; or when the last
+    ``window`` iterates stay within ``band`` standard errors: with fixed seeds
+    the render is piecewise constant in the lens (samples cross silhouettes),
+    and Newton may circle its root within the noise instead of landing on it
+    (a two-cycle, on spheres.xml at spp/4); the mean of the last two, or of
+    the window's, iterates (internal units) is then left in ``settled.mean``
+    as the stage's result.
 
     ``one_step`` > 0: the stage ends at its first step that moves both
     parameters by less than ``one_step`` standard errors (``frac`` is then
@@ -669,6 +672,11 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
         cov = pc[0]
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(2, np.inf)
         if np.all(np.abs(b - a) < (one_step if one_step > 0 else frac) * se):
+            return True
+        if len(seen) >= 3 and np.all(np.abs(seen[-1] - seen[-3]) < frac * se):
+            # back where it was two steps ago: a two-cycle around the root (fixed seeds make the
+            # render piecewise constant); the root lies between its two points
+            settled.mean = np.mean(seen_z[-2:], axis=0)
             return True
         recent = np.array(seen[-window:])
         if len(recent) == window and bool(np.all(np.ptp(recent, axis=0) < band * se)):
