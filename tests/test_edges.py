@@ -124,6 +124,22 @@ def test_boundary_seed_and_budget():
     assert not np.any(E.boundary_jacobian(sc, spp=4, seed=3))
 
 
+def test_fractional_budget_estimates_the_same_term():
+    """Half an edge sample per pixel (the fit's spp/4 stage: spp 8 -> 0.5) estimates the same
+    boundary term as a larger budget: weight-map projections agree within 4 combined standard
+    errors (spreads measured over the seeds here)."""
+    sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=4, focus_dist=6.5, defocus_angle=3.0)
+    maps = E.smooth_weight_maps(H, W, 3)
+    lo = np.array([E.projections(E.boundary_jacobian(sc, spp=0.5, seed=s), maps) for s in range(16)])
+    hi = np.array([E.projections(E.boundary_jacobian(sc, spp=8, seed=100 + s), maps) for s in range(4)])
+    se = np.sqrt(lo.var(0, ddof=1) / len(lo) + hi.var(0, ddof=1) / len(hi))
+    assert np.all(np.abs(lo.mean(0) - hi.mean(0)) < 4 * se), (lo.mean(0), hi.mean(0), se)
+    assert lo.std(0, ddof=1).mean() > hi.std(0, ddof=1).mean()  # fewer samples, more spread
+    for bad in (0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="spp"):
+            E.boundary_jacobian(sc, spp=bad)
+
+
 def _full_vs_fd(scene_obj, lens, seeds=6, spp=256):
     """Projections of the full Jacobian and of the CRN finite differences over seeds, compared."""
     sc = tl.load_scene(scene_obj, **lens)
