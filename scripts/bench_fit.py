@@ -18,7 +18,10 @@ thinlens at --target-spp, at the example's own film size and spp unless
   Nelder–Mead (optimistix, noise-corrected loss) each run; the time at which
   each method's current estimate first stays within the final error of
   thinlens's run (or 0.5%, the larger) is converted to render-equivalents.
-  Goal: >= 5x fewer than either baseline.
+  Goal: >= 5x fewer than either baseline. The table also gives the times to
+  thinlens's own final error without the 0.5% floor (the issue's "stopped at
+  the same final error" read literally; that error is partly luck within
+  thinlens's standard error).
 
     python scripts/bench_fit.py [--scenes tilted_plane] [--width 128 --height 96] [--spp 64]
 """
@@ -129,23 +132,26 @@ def main(argv=None):
         }
         final = _err((runs["thinlens (LM)"].focus_dist, runs["thinlens (LM)"].defocus_angle), truth)
         tol = max(final, 0.005)
-        reach = {}
+        reach, reach_own = {}, {}
         for method, r in runs.items():
-            t = time_to_error(r.history, truth, tol, result=((r.focus_dist, r.defocus_angle), r.wall_time_s))
-            reach[method] = t
+            end = ((r.focus_dist, r.defocus_angle), r.wall_time_s)
+            reach[method] = t = time_to_error(r.history, truth, tol, result=end)
+            reach_own[method] = t_own = time_to_error(r.history, truth, final, result=end)
             err = _err((r.focus_dist, r.defocus_angle), truth)
+            when = lambda t: "never" if t is None else f"{t:.1f} s = {t / t_render:.0f} RE"  # noqa: E731
             print(f"  {method:14s} final error {100 * err:.2f}%, {r.wall_time_s:.1f} s, "
-                  f"reaches {100 * tol:.2f}% at {'never' if t is None else f'{t:.1f} s = {t / t_render:.0f} RE'}",
-                  flush=True)
-        rows.append((name, f"{w}x{h}, {spp} spp, truth {truth[0]:g}, {truth[1]:g}", t_render, blinds, reach, tol, truth))
+                  f"reaches {100 * tol:.2f}% at {when(t)}, thinlens's {100 * final:.2f}% at {when(t_own)}", flush=True)
+        rows.append((name, f"{w}x{h}, {spp} spp, truth {truth[0]:g}, {truth[1]:g}", t_render, blinds, reach, tol, truth,
+                     reach_own, final))
 
     print()
     print("| scene | settings | blind fit (RE): first / again, median (range) | largest error | to reach tol: thinlens | Adam | Nelder–Mead "
-          "| Adam / thinlens | NM / thinlens |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for name, settings, t_render, blinds, reach, tol, truth in rows:
+          "| Adam / thinlens | NM / thinlens | to thinlens's own final error: thinlens, Adam, NM |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    fmt = lambda x: "never" if x is None else f"{x:.0f}"  # noqa: E731
+    for name, settings, t_render, blinds, reach, tol, truth, reach_own, final in rows:
         re = {k: (None if v is None else v / t_render) for k, v in reach.items()}
-        fmt = lambda x: "never" if x is None else f"{x:.0f}"  # noqa: E731
+        own = {k: (None if v is None else v / t_render) for k, v in reach_own.items()}
         ratio = lambda k: ("inf" if re[k] is None else f"{re[k] / re['thinlens (LM)']:.1f}")  # noqa: E731
         again = [b.wall_time_s / t_render for b in blinds[1:]]
         worst = max(_err((b.focus_dist, b.defocus_angle), truth) for b in blinds)
@@ -153,7 +159,8 @@ def main(argv=None):
               f"{statistics.median(again):.0f} ({min(again):.0f}-{max(again):.0f}) | "
               f"{100 * worst:.2f}% | "
               f"{fmt(re['thinlens (LM)'])} (tol {100 * tol:.2f}%) | {fmt(re['adam'])} | {fmt(re['nelder-mead'])} | "
-              f"{ratio('adam')} | {ratio('nelder-mead')} |")
+              f"{ratio('adam')} | {ratio('nelder-mead')} | "
+              f"{fmt(own['thinlens (LM)'])}, {fmt(own['adam'])}, {fmt(own['nelder-mead'])} ({100 * final:.2f}%) |")
     return 0
 
 

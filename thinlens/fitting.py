@@ -614,7 +614,7 @@ REFINE_FRAC = 0.5
 #: ONE_STEP standard errors; the point it reaches is the result (the one-step estimator, see
 #: _within_noise). Measured by ``scripts/one_step.py`` (30 blind fits, three examples, five
 #: lenses): the first step was under 8 in 26, the second in the other 4; the one-step and the
-#: iterated results differ by 0.12 standard errors (median), at most 1.2 on the spheres, where
+#: iterated results differ by 0.13 standard errors (median), at most 1.2 on the spheres, where
 #: the iterates themselves circle over about one (edges make the fixed-seed render piecewise
 #: constant).
 ONE_STEP = 8.0
