@@ -429,7 +429,8 @@ def _estimating():
         imgs, jacs = bridge.pair_data(_to_lens(z, z_ref), ctl, target.shape)
         dl = jax.jacfwd(_to_lens)(z, z_ref)  # d lens / d z
         jacs = jacs.astype(jnp.float64) * weight[None, ..., None]
-        cap = CAP * jnp.quantile(jnp.abs(jacs).reshape(-1, 2)[::CAP_STRIDE], CAP_QUANTILE, axis=0)
+        # the cap on the host: numpy's quantile partitions, XLA's sorts (~25 ms at 256x192)
+        cap = jax.pure_callback(_cap, jax.ShapeDtypeStruct((2,), jnp.float64), jacs, vmap_method="sequential")
         Jz = jnp.einsum("ihwck,kl->ihwcl", jnp.clip(jacs, -cap, cap), dl)
         r = (imgs.astype(jnp.float64) - target[None]) * weight[None]
         g = (jnp.einsum("hwck,hwc->k", Jz[1], r[0]) + jnp.einsum("hwck,hwc->k", Jz[0], r[1])) * k
@@ -840,9 +841,14 @@ CAP, CAP_QUANTILE = 10.0, 0.99
 CAP_STRIDE = 7
 
 
+def _cap(jacs) -> np.ndarray:
+    """The clipping threshold per parameter of Jacobians ``jacs`` (..., 2): CAP times the CAP_QUANTILE quantile of |jacs|."""
+    return CAP * np.quantile(np.abs(np.asarray(jacs).reshape(-1, 2)[::CAP_STRIDE]), CAP_QUANTILE, axis=0).astype(np.float64)
+
+
 def _capped(jacs: np.ndarray) -> np.ndarray:
-    """``jacs`` (..., 2) clipped per parameter at CAP times the CAP_QUANTILE quantile of |jacs|."""
-    cap = CAP * np.quantile(np.abs(jacs).reshape(-1, 2)[::CAP_STRIDE], CAP_QUANTILE, axis=0)
+    """``jacs`` (..., 2) clipped per parameter at :func:`_cap`."""
+    cap = _cap(jacs)
     return np.clip(jacs, -cap, cap)
 
 
@@ -853,9 +859,21 @@ JACKKNIFE = True
 
 def _pair_arrays(jacs, imgs, target, weight):
     """(J_a, J_b, r_a, r_b) of a pair evaluation, float64, masked; the Jacobians clipped (see CAP)."""
-    Ja, Jb = _capped(np.stack([jacs[i].astype(np.float64) * weight[..., None] for i in (0, 1)]))
-    ra, rb = ((imgs[i].astype(np.float64) - target) * weight for i in (0, 1))
-    return Ja, Jb, ra, rb
+    J = np.multiply(np.asarray(jacs)[:2], weight[None, ..., None], dtype=np.float64)
+    cap = _cap(J)
+    np.clip(J, -cap, cap, out=J)
+    r = np.subtract(np.asarray(imgs)[:2], target[None], dtype=np.float64)
+    r *= weight[None]
+    return J[0], J[1], r[0], r[1]
+
+
+def _pixel_outer(Ja: np.ndarray, Jb: np.ndarray) -> np.ndarray:
+    """sum_c Ja[h, w, c, k] Jb[h, w, c, l], (H, W, 2, 2) (np.einsum's generic loop is ~4x slower)."""
+    out = np.empty(Ja.shape[:2] + (2, 2))
+    for k in (0, 1):
+        for m in (0, 1):
+            out[..., k, m] = np.sum(Ja[..., k] * Jb[..., m], axis=-1)
+    return out
 
 
 def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray, step=None):
@@ -886,7 +904,7 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
     gram = 0.5 * (gram + gram.T)
     g = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) + np.einsum("hwck,hwc->hwk", Ja, rb))
-    Ac = _cluster_sums(np.einsum("hwck,hwcl->hwkl", Ja, Jb))
+    Ac = _cluster_sums(_pixel_outer(Ja, Jb))
     Ac = Ac + np.swapaxes(Ac, 1, 2)
     if step is not None:
         g = g + Ac @ np.asarray(step, dtype=np.float64)
