@@ -842,7 +842,8 @@ CAP_STRIDE = 7
 
 
 def _cap(jacs) -> np.ndarray:
-    """The clipping threshold per parameter of Jacobians ``jacs`` (..., 2): CAP times the CAP_QUANTILE quantile of |jacs|."""
+    """The clipping threshold per parameter of Jacobians ``jacs`` (..., 2): CAP times the CAP_QUANTILE quantile of |jacs|
+    (over every CAP_STRIDE-th entry). Also called from the JAX estimating equation, as a host callback."""
     return CAP * np.quantile(np.abs(np.asarray(jacs).reshape(-1, 2)[::CAP_STRIDE]), CAP_QUANTILE, axis=0).astype(np.float64)
 
 
@@ -868,7 +869,7 @@ def _pair_arrays(jacs, imgs, target, weight):
 
 
 def _pixel_outer(Ja: np.ndarray, Jb: np.ndarray) -> np.ndarray:
-    """sum_c Ja[h, w, c, k] Jb[h, w, c, l], (H, W, 2, 2) (np.einsum's generic loop is ~4x slower)."""
+    """sum_c Ja[h, w, c, k] Jb[h, w, c, l], (H, W, 2, 2) (np.einsum's generic loop: 6.6 ms against 4.8 at 256x192)."""
     out = np.empty(Ja.shape[:2] + (2, 2))
     for k in (0, 1):
         for m in (0, 1):
