@@ -161,3 +161,43 @@ def test_coarse_stage_settles_on_a_flat_loss_or_near_an_earlier_end():
     assert settled2(far, far + COARSE_XTOL / 2)                              # a tiny step
     assert settled2(far, np.array([1.0 + COARSE_NEAR / 2, -3.0]))            # next to an earlier end
     assert not settled2(far, np.array([1.0 + 2 * COARSE_NEAR, -3.0]))
+
+
+class _FixedCovariance:
+    """A stand-in for _Run in _within_noise: every evaluation has the same covariance."""
+
+    def __init__(self, se):
+        self.cov = np.diag(np.asarray(se, dtype=float) ** 2)
+
+    def pair_covariance(self, level, at=None):
+        return self.cov, self.cov
+
+    def pair_loss(self, level):
+        return None
+
+
+def test_paired_stage_stops_on_a_two_cycle_at_the_mean_of_its_two_points():
+    from thinlens.fitting import Coords, _within_noise
+    coords = Coords(z_ref=4.0)
+    se = (0.01, 0.01)  # lens units: focus_dist, degrees
+    settled = _within_noise(_FixedCovariance(se), None, coords, frac=0.5)
+    lens = lambda f, a: coords.to_internal(f, a)  # noqa: E731
+    p, q = lens(4.0, 2.0), lens(4.03, 2.03)  # 3 standard errors apart
+    path = [lens(3.9, 1.9), p, q, p + 1e-6]  # ... then back to p (within frac of two steps before)
+    done = [settled(a, b) for a, b in zip(path[:-1], path[1:])]
+    assert done == [False, False, True]
+    assert np.allclose(settled.mean, 0.5 * (q + path[-1]))
+    # a walk that keeps going is not a cycle
+    settled = _within_noise(_FixedCovariance(se), None, coords, frac=0.5)
+    walk = [lens(4.0 + 0.03 * k, 2.0 + 0.03 * k) for k in range(4)]
+    assert not any(settled(a, b) for a, b in zip(walk[:-1], walk[1:]))
+
+
+def test_final_stage_ends_at_its_first_step_within_one_step_standard_errors():
+    from thinlens.fitting import Coords, _within_noise
+    coords = Coords(z_ref=4.0)
+    settled = _within_noise(_FixedCovariance((0.01, 0.01)), None, coords, frac=0.25, one_step=8.0)
+    lens = lambda f, a: coords.to_internal(f, a)  # noqa: E731
+    assert not settled(lens(4.0, 2.0), lens(4.2, 2.0))      # 20 standard errors: taken, tested again
+    assert settled(lens(4.2, 2.0), lens(4.15, 2.02))        # 5 and 2: the one-step estimate
+    assert settled.mean is None                              # the point reached is the result
