@@ -280,6 +280,7 @@ class _Run:
         self.bar = None
         self.last = None  # (kind, (f, a), images, jacobians or None) of the latest renderer call
         self._last_cov = None
+        self._last_arrays = None
 
     def counter(self, level: Level):
         """Host-side hook of the bridge: every renderer call becomes a history entry."""
@@ -289,8 +290,16 @@ class _Run:
             r = (img.astype(np.float64) - level.target) * level.weight
             self.log(kind, params, float(np.sum(r * r) / level.n_used))
             self.last = (kind, params, imgs, jacs)
-            self._last_cov = None
+            self._last_cov = self._last_arrays = None
         return count
+
+    def _pair(self, level: Level):
+        """:func:`_pair_arrays` of the latest call if it was a pair with Jacobians (else None), built once per call."""
+        if self.last is None or self.last[0] != "pair" or self.last[3] is None:
+            return None
+        if self._last_arrays is None:
+            self._last_arrays = _pair_arrays(self.last[3], self.last[2], level.target, level.weight)
+        return self._last_arrays
 
     def pair_covariance(self, level: Level, at=None):
         """:func:`covariance_pair` of the latest call if it was a pair with Jacobians (else None).
@@ -300,13 +309,14 @@ class _Run:
         away); the estimating function's cluster terms are carried there to
         first order. Without ``at``, computed once per call.
         """
-        if self.last is None or self.last[0] != "pair" or self.last[3] is None:
+        arrays = self._pair(level)
+        if arrays is None:
             return None
         if at is not None:
             step = np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
-            return covariance_pair(self.last[3], self.last[2], level.target, level.weight, step=step)
+            return _covariance_of_pair(*arrays, step=step)
         if self._last_cov is None:
-            self._last_cov = covariance_pair(self.last[3], self.last[2], level.target, level.weight)
+            self._last_cov = _covariance_of_pair(*arrays)
         return self._last_cov
 
     def pair_loss(self, level: Level):
@@ -318,9 +328,10 @@ class _Run:
         The decrement g^T A^+ g / 2 (per pixel) of the estimating equation is
         the loss reduction that Newton's quadratic model predicts to the root.
         """
-        if self.last is None or self.last[0] != "pair" or self.last[3] is None:
+        arrays = self._pair(level)
+        if arrays is None:
             return None
-        Ja, Jb, ra, rb = _pair_arrays(self.last[3], self.last[2], level.target, level.weight)
+        Ja, Jb, ra, rb = arrays
         n = level.n_used
         d2 = (ra - rb) ** 2
         var = float(np.sum(0.25 * (ra + rb) ** 2 * d2 + 0.25 * d2 ** 2)) / n ** 2
@@ -429,7 +440,7 @@ def _estimating():
         imgs, jacs = bridge.pair_data(_to_lens(z, z_ref), ctl, target.shape)
         dl = jax.jacfwd(_to_lens)(z, z_ref)  # d lens / d z
         jacs = jacs.astype(jnp.float64) * weight[None, ..., None]
-        # the cap on the host: numpy's quantile partitions, XLA's sorts (~25 ms at 256x192)
+        # the cap on the host: numpy's quantile partitions where XLA's sorts (a large part of each step)
         cap = jax.pure_callback(_cap, jax.ShapeDtypeStruct((2,), jnp.float64), jacs, vmap_method="sequential")
         Jz = jnp.einsum("ihwck,kl->ihwcl", jnp.clip(jacs, -cap, cap), dl)
         r = (imgs.astype(jnp.float64) - target[None]) * weight[None]
@@ -847,12 +858,6 @@ def _cap(jacs) -> np.ndarray:
     return CAP * np.quantile(np.abs(np.asarray(jacs).reshape(-1, 2)[::CAP_STRIDE]), CAP_QUANTILE, axis=0).astype(np.float64)
 
 
-def _capped(jacs: np.ndarray) -> np.ndarray:
-    """``jacs`` (..., 2) clipped per parameter at :func:`_cap`."""
-    cap = _cap(jacs)
-    return np.clip(jacs, -cap, cap)
-
-
 #: The cluster jackknife in covariance_pair (False: the plain sandwich; ``scripts/coverage.py
 #: --plain-sandwich`` compares the two).
 JACKKNIFE = True
@@ -869,7 +874,7 @@ def _pair_arrays(jacs, imgs, target, weight):
 
 
 def _pixel_outer(Ja: np.ndarray, Jb: np.ndarray) -> np.ndarray:
-    """sum_c Ja[h, w, c, k] Jb[h, w, c, l], (H, W, 2, 2) (np.einsum's generic loop: 6.6 ms against 4.8 at 256x192)."""
+    """sum_c Ja[h, w, c, k] Jb[h, w, c, l], (H, W, 2, 2): four products, faster than np.einsum's generic loop."""
     out = np.empty(Ja.shape[:2] + (2, 2))
     for k in (0, 1):
         for m in (0, 1):
@@ -901,7 +906,11 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     contribution by what the others leave, and tends to the sandwich as the
     clusters grow many.
     """
-    Ja, Jb, ra, rb = _pair_arrays(jacs, imgs, target, weight)
+    return _covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight), step=step)
+
+
+def _covariance_of_pair(Ja, Jb, ra, rb, step=None):
+    """:func:`covariance_pair` from the arrays of :func:`_pair_arrays`."""
     gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
     gram = 0.5 * (gram + gram.T)
     g = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) + np.einsum("hwck,hwc->hwk", Ja, rb))
