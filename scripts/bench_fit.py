@@ -13,17 +13,22 @@ thinlens at --target-spp, at the example's own film size and spp unless
   compilations, once per process) and again with --repeats other seeds (the
   compiled steps reused): fit time / render time (goal <= 25), with the
   render timed before and after the fits (the machine's load drifts);
-- from one common start (--init-offset off the truth), thinlens (LM), Adam
-  (``thinlens.baselines.adam_fit``: mi.ad.Adam on the same Jacobians) and
-  Nelder–Mead (optimistix, noise-corrected loss) each run; the time at which
-  each method's current estimate first stays within the final error of
-  thinlens's run (or 0.5%, the larger) is converted to render-equivalents.
-  Goal: >= 5x fewer than either baseline. The table also gives the times to
-  thinlens's own final error without the 0.5% floor (the issue's "stopped at
-  the same final error" read literally; that error is partly luck within
-  thinlens's standard error).
+- from each of --starts common starts (the lens scaled by (1 + o, 1 - o),
+  (1 - o, 1 + o), (1 + o, 1 + o), (1 - o, 1 - o), o = --init-offset, in that
+  order), thinlens (LM), Adam (``thinlens.baselines.adam_fit``: mi.ad.Adam on
+  the same Jacobians) and Nelder–Mead (optimistix, noise-corrected loss) each
+  run; the time after which each method's estimate (what it would return if
+  stopped there: history's ``estimate``, Nelder–Mead's best vertex) stays
+  within the final error of thinlens's run from that start (or 0.5%, the
+  larger) is converted to render-equivalents. Goal: >= 5x fewer than either
+  baseline, from every start. The table also gives the times to thinlens's
+  own final error without the 0.5% floor (the issue's "stopped at the same
+  final error" read literally; that error is partly luck within thinlens's
+  standard error). One start is one sample of a method's path: whether a
+  Nelder–Mead vertex or an Adam step happens to land near the truth depends
+  on where it starts, hence several.
 
-    python scripts/bench_fit.py [--scenes tilted_plane] [--width 128 --height 96] [--spp 64]
+    python scripts/bench_fit.py [--scenes tilted_plane] [--width 128 --height 96] [--spp 64] [--starts 4]
 """
 import argparse
 import statistics
@@ -33,6 +38,8 @@ import time
 
 #: A lens per example, inside its depth range (the first pair of scripts/fit_accuracy.py's runs).
 TRUTHS = {"tilted_plane": (3.5, 2.5), "spheres": (6.5, 3.0), "box_wall": (8.0, 2.0)}
+#: Directions of the common starts: signs of the offsets of (focus_dist, defocus_angle).
+STARTS = ((1, -1), (-1, 1), (1, 1), (-1, -1))
 
 
 def _err(params, truth):
@@ -42,11 +49,13 @@ def _err(params, truth):
 def time_to_error(history, truth, tol, result=None):
     """Wall time after which the method's running estimate stays within ``tol`` (None: never).
 
-    The running estimate is each evaluated point in turn and, with ``result``
+    The running estimate is, at each evaluation, the solver's estimate after
+    that step (``estimate``; the evaluated point where there is none: Adam's
+    iterates, the stages between solver runs) and, with ``result``
     (params, wall time), the returned estimate at the end: a final Newton step
     that is not evaluated again (the one-step estimator) is part of the run.
     """
-    points = [(e["params"], e["wall_time"]) for e in history
+    points = [(e.get("estimate", e["params"]), e["wall_time"]) for e in history
               if e.get("kind") != "corrected" and e.get("stage") != "blind"]
     if result is not None:
         points.append(result)
@@ -77,7 +86,9 @@ def main(argv=None):
     ap.add_argument("--height", type=int, default=None, help="film height (default: the example's)")
     ap.add_argument("--spp", type=int, default=None, help="final spp of the fits (default: the example's sampler)")
     ap.add_argument("--target-spp", type=int, default=2048)
-    ap.add_argument("--init-offset", type=float, default=0.15, help="relative offset of the common start")
+    ap.add_argument("--init-offset", type=float, default=0.15, help="relative offset of the common starts")
+    ap.add_argument("--starts", type=int, default=4, choices=range(1, 5), metavar="{1..4}",
+                    help="common starts per scene, the first N of the four offset directions")
     ap.add_argument("--adam-iters", type=int, default=150)
     ap.add_argument("--repeats", type=int, default=3, help="blind fits after the first (other seeds)")
     args = ap.parse_args(argv)
@@ -93,7 +104,6 @@ def main(argv=None):
     rows = []
     for name in args.scenes:
         truth = parse_pair(args.truth, "--truth") if args.truth else TRUTHS.get(name, (3.5, 2.5))
-        init = (truth[0] * (1 + args.init_offset), truth[1] * (1 - args.init_offset))
         over = {k: v for k, v in (("width", args.width), ("height", args.height), ("spp", args.spp)) if v}
         scene = tl.load_scene(example_path(name), **over)
         spp = int(tl.sensor_of(scene).sampler().sample_count()) if args.spp is None else args.spp
@@ -125,42 +135,51 @@ def main(argv=None):
                   f"error {100 * _err((b.focus_dist, b.defocus_angle), truth):.2f}%", flush=True)
         blinds = [b for _, _, b in blinds]
         print("  where the last blind fit's time went (RE): " + stage_costs(blinds[-1], t_render), flush=True)
-        runs = {
-            "thinlens (LM)": tl.fit(scene, target, init=init, spp=spp, progress=False),
-            "adam": adam_fit(scene, target, init=init, spp=spp, max_iters=args.adam_iters),
-            "nelder-mead": tl.fit(scene, target, init=init, spp=spp, solver="nelder-mead", progress=False),
-        }
-        final = _err((runs["thinlens (LM)"].focus_dist, runs["thinlens (LM)"].defocus_angle), truth)
-        tol = max(final, 0.005)
-        reach, reach_own = {}, {}
-        for method, r in runs.items():
-            end = ((r.focus_dist, r.defocus_angle), r.wall_time_s)
-            reach[method] = t = time_to_error(r.history, truth, tol, result=end)
-            reach_own[method] = t_own = time_to_error(r.history, truth, final, result=end)
-            err = _err((r.focus_dist, r.defocus_angle), truth)
-            when = lambda t: "never" if t is None else f"{t:.1f} s = {t / t_render:.0f} RE"  # noqa: E731
-            print(f"  {method:14s} final error {100 * err:.2f}%, {r.wall_time_s:.1f} s, "
-                  f"reaches {100 * tol:.2f}% at {when(t)}, thinlens's {100 * final:.2f}% at {when(t_own)}", flush=True)
-        rows.append((name, f"{w}x{h}, {spp} spp, truth {truth[0]:g}, {truth[1]:g}", t_render, blinds, reach, tol, truth,
-                     reach_own, final))
+        starts = []
+        for sf, sa in STARTS[:args.starts]:
+            init = (truth[0] * (1 + sf * args.init_offset), truth[1] * (1 + sa * args.init_offset))
+            print(f"  from ({init[0]:.4g}, {init[1]:.4g}):", flush=True)
+            runs = {
+                "thinlens (LM)": tl.fit(scene, target, init=init, spp=spp, progress=False),
+                "adam": adam_fit(scene, target, init=init, spp=spp, max_iters=args.adam_iters),
+                "nelder-mead": tl.fit(scene, target, init=init, spp=spp, solver="nelder-mead", progress=False),
+            }
+            final = _err((runs["thinlens (LM)"].focus_dist, runs["thinlens (LM)"].defocus_angle), truth)
+            tol = max(final, 0.005)
+            reach, reach_own = {}, {}
+            for method, r in runs.items():
+                end = ((r.focus_dist, r.defocus_angle), r.wall_time_s)
+                reach[method] = t = time_to_error(r.history, truth, tol, result=end)
+                reach_own[method] = t_own = time_to_error(r.history, truth, final, result=end)
+                err = _err((r.focus_dist, r.defocus_angle), truth)
+                when = lambda t: "never" if t is None else f"{t:.1f} s = {t / t_render:.0f} RE"  # noqa: E731
+                print(f"    {method:14s} final error {100 * err:.2f}%, {r.wall_time_s:.1f} s, {r.renders} renderer "
+                      f"calls, reaches {100 * tol:.2f}% at {when(t)}, thinlens's {100 * final:.2f}% at {when(t_own)}",
+                      flush=True)
+            starts.append((init, reach, tol, reach_own, final))
+        rows.append((name, f"{w}x{h}, {spp} spp, truth {truth[0]:g}, {truth[1]:g}", t_render, blinds, truth, starts))
 
-    print()
-    print("| scene | settings | blind fit (RE): first / again, median (range) | largest error | to reach tol: thinlens | Adam | Nelder–Mead "
-          "| Adam / thinlens | NM / thinlens | to thinlens's own final error: thinlens, Adam, NM |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
     fmt = lambda x: "never" if x is None else f"{x:.0f}"  # noqa: E731
-    for name, settings, t_render, blinds, reach, tol, truth, reach_own, final in rows:
-        re = {k: (None if v is None else v / t_render) for k, v in reach.items()}
-        own = {k: (None if v is None else v / t_render) for k, v in reach_own.items()}
-        ratio = lambda k: ("inf" if re[k] is None else f"{re[k] / re['thinlens (LM)']:.1f}")  # noqa: E731
+    print()
+    print("| scene | settings | blind fit (RE): first / again, median (range) | largest error |")
+    print("|---|---|---|---|")
+    for name, settings, t_render, blinds, truth, _ in rows:
         again = [b.wall_time_s / t_render for b in blinds[1:]]
         worst = max(_err((b.focus_dist, b.defocus_angle), truth) for b in blinds)
         print(f"| {name} | {settings} | {blinds[0].wall_time_s / t_render:.0f} / "
-              f"{statistics.median(again):.0f} ({min(again):.0f}-{max(again):.0f}) | "
-              f"{100 * worst:.2f}% | "
-              f"{fmt(re['thinlens (LM)'])} (tol {100 * tol:.2f}%) | {fmt(re['adam'])} | {fmt(re['nelder-mead'])} | "
-              f"{ratio('adam')} | {ratio('nelder-mead')} | "
-              f"{fmt(own['thinlens (LM)'])}, {fmt(own['adam'])}, {fmt(own['nelder-mead'])} ({100 * final:.2f}%) |")
+              f"{statistics.median(again):.0f} ({min(again):.0f}-{max(again):.0f}) | {100 * worst:.2f}% |")
+    print()
+    print("| scene | start | to reach tol (RE): thinlens | Adam | Nelder–Mead | Adam / thinlens | NM / thinlens "
+          "| to thinlens's own final error: thinlens, Adam, NM |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, _, t_render, _, _, starts in rows:
+        for init, reach, tol, reach_own, final in starts:
+            re = {k: (None if v is None else v / t_render) for k, v in reach.items()}
+            own = {k: (None if v is None else v / t_render) for k, v in reach_own.items()}
+            ratio = lambda k: ("inf" if re[k] is None else f"{re[k] / re['thinlens (LM)']:.1f}")  # noqa: E731
+            print(f"| {name} | ({init[0]:.4g}, {init[1]:.4g}) | {fmt(re['thinlens (LM)'])} (tol {100 * tol:.2f}%) | "
+                  f"{fmt(re['adam'])} | {fmt(re['nelder-mead'])} | {ratio('adam')} | {ratio('nelder-mead')} | "
+                  f"{fmt(own['thinlens (LM)'])}, {fmt(own['adam'])}, {fmt(own['nelder-mead'])} ({100 * final:.2f}%) |")
     return 0
 
 

@@ -105,6 +105,9 @@ def test_result_fields_and_history(small, tmp_path):
                        "message", "warnings", "history", "renders", "wall_time_s"]
     assert d["renders"] == r.renders > 0 and d["history"][-1]["renders"] <= r.renders
     assert {"stage", "iteration", "kind", "params", "loss", "renders", "wall_time"} <= set(d["history"][0])
+    stepped = [h for h in d["history"] if "estimate" in h]  # evaluations made by solver steps carry the estimate
+    assert stepped and all(len(h["estimate"]) == 2 and all(map(math.isfinite, h["estimate"])) for h in stepped)
+    assert not any("estimate" in h for h in d["history"] if h["stage"] == "blind")
 
 
 @pytest.mark.slow
@@ -161,6 +164,36 @@ def test_coarse_stage_settles_on_a_flat_loss_or_near_an_earlier_end():
     assert settled2(far, far + COARSE_XTOL / 2)                              # a tiny step
     assert settled2(far, np.array([1.0 + COARSE_NEAR / 2, -3.0]))            # next to an earlier end
     assert not settled2(far, np.array([1.0 + 2 * COARSE_NEAR, -3.0]))
+    run3 = _Run(progress=False)
+    settled3 = _coarse_settled(run3, ends=[], flat=None)                     # Nelder-Mead: no loss test
+    for loss in (1.0, 1.0, 1.0):
+        run3.log("pair", (1.0, 1.0), loss)
+    assert not settled3(far, far + step)
+
+
+def test_nelder_mead_stage_ends_when_its_simplex_has_shrunk_not_when_its_best_vertex_rests():
+    """Started near the minimum, Nelder-Mead keeps its best vertex through the first contractions.
+
+    A test of the iterate's step ended the stage there (at the start, 0.02
+    away: "converged in 4 iterations"); on the fits' fixed-seed objective that
+    left results up to 14 standard errors off (tilted_plane, from 15% off).
+    The stage now ends when the whole simplex is within the step the test allows.
+    """
+    import jax.numpy as jnp
+    from thinlens.fitting import Coords, _moved_less_than, _Run, _solve
+    c = jnp.array([1.0, -3.0])
+
+    def fn(z, args):  # a quantised quadratic, slightly tilted: near-plateaus, as the fixed-seed render has
+        d = (z - c) * jnp.array([1.0, 3.0])
+        q = jnp.sum(d * d) + 0.3 * d[0] * d[1]
+        return jnp.floor(q * 2e4) / 2e4 + 1e-3 * q, None
+
+    for z0 in ([1.01, -2.98], [0.99, -3.02], [1.02, -3.0]):
+        run = _Run(progress=False)
+        z, ok, msg = _solve("nelder-mead", fn, np.array(z0), None, max_steps=200, rtol=1e-4, atol=1e-7, run=run,
+                            stage="t", coords=Coords(z_ref=1.0), settled=_moved_less_than(1e-4))
+        assert ok, msg
+        assert np.max(np.abs(np.asarray(z) - np.asarray(c))) < 1e-3, (z0, z, msg)
 
 
 class _FixedCovariance:

@@ -91,7 +91,11 @@ class FitResult:
     corrected for a noise-corrected grid loss), ``params`` [focus_dist,
     defocus_angle], ``loss`` (mean squared masked residual there),
     ``renders`` (renderer calls so far: a primal render or a Jacobian counts
-    one each) and ``wall_time`` (seconds since the start).
+    one each), ``wall_time`` (seconds since the start) and, for an evaluation
+    made by a solver step, ``estimate`` [focus_dist, defocus_angle]: the
+    solver's estimate after that step (where it would stop now: the point a
+    trust-region step kept, Nelder-Mead's best vertex), which need not be
+    the point evaluated.
     """
 
     focus_dist: float
@@ -281,6 +285,7 @@ class _Run:
         self.last = None  # (kind, (f, a), images, jacobians or None) of the latest renderer call
         self._last_cov = None
         self._last_arrays = None
+        self.step_start = 0  # history index of the current solver step's first evaluation
 
     def counter(self, level: Level):
         """Host-side hook of the bridge: every renderer call becomes a history entry."""
@@ -347,7 +352,14 @@ class _Run:
                                  params=[float(params[0]), float(params[1])], loss=float(loss),
                                  renders=int(self.renders), wall_time=float(time.perf_counter() - self.t0)))
 
+    def step_started(self):
+        self.step_start = len(self.history)
+
     def step_done(self, params):
+        """A solver step ended at the estimate ``params`` (lens): its evaluations carry it."""
+        for e in self.history[self.step_start:]:
+            e["estimate"] = [float(params[0]), float(params[1])]
+        self.step_start = len(self.history)
         self.iteration += 1
         if self.bar is not None:
             loss = self.history[-1]["loss"] if self.history else float("nan")
@@ -521,6 +533,13 @@ def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, 
     test compares residuals pixel by pixel, which float32 renders never settle
     to, and a trust-region solver that rejects every step at the float32
     optimum never tests at all. Four rejected steps in a row end it too.
+
+    Nelder-Mead's iterate is its best vertex, which stays where it is through
+    every step that only contracts the others; a test of its step would end
+    the stage at any such step, wherever the simplex is. Its test is given the
+    simplex instead, ``settled(far, best)`` with ``far`` the vertex farthest
+    from the best: the stage ends when the whole simplex lies within the
+    step the test allows (or by optimistix's own test of its vertices and values).
     """
     import jax
     import jax.numpy as jnp
@@ -528,6 +547,7 @@ def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, 
     solver = _optimistix_solver(name, rtol, atol)
     step = _jitted_step()
     y = jnp.asarray(z0, dtype=jnp.float64)
+    run.step_started()
     f_struct, aux_struct = jax.eval_shape(lambda y: fn(y, args), y)
     state = _reuse_static(solver.init(fn, y, args, {}, f_struct, aux_struct, frozenset()),
                           (name, rtol, atol, fn, jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), args)))
@@ -553,6 +573,13 @@ def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, 
         if not bool(np.all(np.isfinite(y_np))):
             return y_prev, False, f"{stage}: {name} produced a non-finite iterate (kept the last finite one)"
         run.step_done(coords.to_lens_np(y_np))
+        if name == "nelder-mead":
+            vertices = np.asarray(state.simplex, dtype=np.float64)
+            far = vertices[int(np.argmax([_dist(v, y_np) for v in vertices]))]
+            if bool(done) or settled(far, y_np):
+                done, result = True, optx.RESULTS.successful
+                break
+            continue
         rejected = rejected + 1 if np.array_equal(y_np, y_prev) else 0
         if bool(done) or rejected >= 4 or (rejected == 0 and settled(y_prev, y_np)):
             done, result = True, optx.RESULTS.successful
@@ -603,7 +630,8 @@ def _coarse_settled(run: _Run, ends, xtol=COARSE_XTOL, near=COARSE_NEAR, flat=CO
     the valley of equal blur, where the coarse level cannot tell positions
     apart (its own Monte Carlo noise is ~sqrt(2 / pixels), over 1% of the
     loss at 64x48) and the truth and its twin can lie with no barrier between;
-    the full-resolution stage chooses there.
+    the full-resolution stage chooses there. ``flat=None`` (Nelder-Mead, whose
+    successive evaluations are not descent steps): no loss test.
     """
     start = len(run.history)
 
@@ -612,6 +640,8 @@ def _coarse_settled(run: _Run, ends, xtol=COARSE_XTOL, near=COARSE_NEAR, flat=CO
             return True
         if any(_dist(y, e) < near for e in ends):
             return True
+        if flat is None:
+            return False
         losses = [e["loss"] for e in run.history[start:]]
         return len(losses) >= 2 and losses[-2] - losses[-1] < flat * abs(losses[-2])
     return settled
@@ -1018,7 +1048,8 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
             for ci, z in enumerate(candidates):
                 zs.append(stages.local(coarse, z, blind_spp * 2, 10 + ci, f"coarse{ci}", rtol=1e-3,
                                        max_steps=min(max_steps, COARSE_STEPS[min(ci, 1)]),
-                                       settled=_coarse_settled(run, zs))[0])
+                                       settled=_coarse_settled(run, zs, flat=None if solver == "nelder-mead"
+                                                               else COARSE_FLAT))[0])
             candidates = _merge_basins(coarse, zs, blind_spp * 2, seed, coords, integrator, run)
         # Stage B: the candidates at full resolution and spp/4, with common seeds; the better kept.
         spp_b = max(8, spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
