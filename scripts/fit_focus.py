@@ -26,6 +26,8 @@ def main(argv=None):
     ap.add_argument("--solver", default="levenberg-marquardt",
                     help="levenberg-marquardt, gauss-newton, bfgs or nelder-mead")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--exposure", default="fit",
+                    help="fit (one gain per channel between render and target, a nuisance; default) or fixed")
     ap.add_argument("--json", default=None, help="write the FitResult here")
     ap.add_argument("--plot", default=None, help="write a figure here (PNG)")
     ap.add_argument("--no-edges", action="store_true", help="interior derivatives only (for comparison)")
@@ -41,9 +43,11 @@ def main(argv=None):
             raise UsageError(f"output {opt!r}: directory {str(Path(opt).parent)!r} does not exist")
 
     import thinlens as tl
-    from thinlens.fitting import SOLVERS, _check_init
+    from thinlens.fitting import EXPOSURES, SOLVERS, _check_init
     if args.solver not in SOLVERS:
         raise UsageError(f"--solver: unknown value {args.solver!r}; expected one of {', '.join(SOLVERS)}")
+    if args.exposure not in EXPOSURES:
+        raise UsageError(f"--exposure: unknown value {args.exposure!r}; expected one of {', '.join(EXPOSURES)}")
     _check_init(init)
     if args.spp is not None and args.spp < 2:
         raise UsageError(f"--spp must be >= 2, got {args.spp}")
@@ -51,13 +55,13 @@ def main(argv=None):
     scene = tl.load_scene(args.scene, **parse_defines(args.defines))
     kw = {} if not args.no_edges else {"edges": False}
     result = tl.fit(scene, target, init=init, spp=args.spp, solver=args.solver, seed=args.seed,
-                    progress=not args.quiet, **kw)
+                    exposure=args.exposure, progress=not args.quiet, **kw)
     print(result.summary())
     if args.json:
         result.to_json(args.json)
     if args.plot:
         from thinlens.plots import plot_fit
-        plot_fit(scene, target, result, args.plot)
+        plot_fit(scene, target, result, args.plot, exposure=args.exposure)
     return 0 if result.converged else 1
 
 

@@ -88,6 +88,10 @@ def test_unknown_solver(target, tmp_path):
     assert "solver" in bad(tmp_path, target[0], "--solver", "adam")
 
 
+def test_unknown_exposure(target, tmp_path):
+    assert "--exposure" in bad(tmp_path, target[0], "--exposure", "auto")
+
+
 def test_unreadable_files(target, tmp_path):
     assert "missing.exr" in bad(tmp_path, tmp_path / "missing.exr")
     junk = tmp_path / "junk.exr"

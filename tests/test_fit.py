@@ -234,3 +234,52 @@ def test_final_stage_ends_at_its_first_step_within_one_step_standard_errors():
     assert not settled(lens(4.0, 2.0), lens(4.2, 2.0))      # 20 standard errors: taken, tested again
     assert settled(lens(4.2, 2.0), lens(4.15, 2.02))        # 5 and 2: the one-step estimate
     assert settled.mean is None                              # the point reached is the result
+
+
+def test_gains_of_one_render_and_of_a_pair():
+    from thinlens.fitting import gains
+    rng = np.random.default_rng(7)
+    base = rng.random((40, 50, 3)) + 0.5
+    weight = np.ones((40, 50, 1))
+    weight[:5] = 0.0
+    target = base * np.array([1.1, 0.9, 1.0])
+    assert np.allclose(gains(base, target, weight), [1.1, 0.9, 1.0])
+    assert np.allclose(gains(np.stack([base, base]), target, weight), [1.1, 0.9, 1.0])
+    # a channel without signal keeps gain 1
+    dark = base.copy()
+    dark[..., 2] = 0.0
+    assert gains(dark, target, weight)[2] == 1.0 and gains(np.stack([dark, dark]), target, weight)[2] == 1.0
+    # noisy renders: the pair's cross product carries no noise variance; least squares on one render would
+    # (sum I^2 = |E I|^2 + Var), a bias of Var / |E I|^2 = 0.3^2 / E[base^2] ~ 8% here
+    sd = 0.3
+    noisy = base[None] + sd * rng.standard_normal((2,) + base.shape)
+    g_pair = gains(noisy, target, weight)
+    se = sd * math.sqrt(2) / math.sqrt(weight.sum()) / np.sqrt(np.mean(base ** 2))  # ~0.003
+    assert np.all(np.abs(g_pair / [1.1, 0.9, 1.0] - 1) < 5 * se), g_pair
+    ls_one = np.sum(weight * noisy[0] * target, axis=(0, 1)) / np.sum(weight * noisy[0] ** 2, axis=(0, 1))
+    assert np.all(ls_one / [1.1, 0.9, 1.0] < 1 - 0.04), ls_one
+
+
+def test_exposure_is_a_nuisance_parameter_unless_fixed(example):
+    """A target 10% brighter than the scene's renders (another renderer's exposure, a photo).
+
+    With exposure="fit" the lens is what it is for the target itself (the gain
+    estimates scale with the target; seeds 0, 1, 2 measured 0.0001, 0.04, 0.003
+    standard errors apart); with exposure="fixed" the extra contrast is taken
+    for less blur (measured 8.2, 5.8, 7.9 standard errors off).
+    """
+    scene = example("tilted_plane", width=64, height=48, spp=32)
+    target = builtin_target(scene, 3.5, 2.5, spp=512)
+    kw = dict(init=(3.8, 2.3), spp=32, progress=False)
+    ref = tl.fit(scene, target, **kw)
+    bright = tl.fit(scene, 1.1 * target, **kw)
+    gain = lambda r: np.array([float(g) for g in r.message.split("render gain ")[1].split("/")])  # noqa: E731
+    assert np.allclose(gain(bright), 1.1 * gain(ref), rtol=1e-3), (bright.message, ref.message)
+    assert abs(bright.focus_dist - ref.focus_dist) < 0.1 * ref.focus_dist_stderr
+    assert abs(bright.defocus_angle - ref.defocus_angle) < 0.1 * ref.defocus_angle_stderr
+    fixed = tl.fit(scene, 1.1 * target, exposure="fixed", **kw)
+    z = max(abs(fixed.focus_dist - 3.5) / fixed.focus_dist_stderr, abs(fixed.defocus_angle - 2.5) / fixed.defocus_angle_stderr)
+    print(f"exposure fixed, target x1.1: {z:.1f} standard errors off")
+    assert z > 4, fixed.summary()
+    with pytest.raises(ValueError, match="exposure"):
+        tl.fit(scene, target, exposure="auto", **kw)

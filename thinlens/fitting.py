@@ -33,7 +33,14 @@ The data's way through :func:`fit`:
    few standard errors of its root and ends at its first Newton step
    shorter than ONE_STEP standard errors: the point that step reaches is
    the result (the one-step estimator), not evaluated again.
-7. **Uncertainty.** The cluster jackknife (8x8-pixel clusters, for pixel
+7. **Exposure.** With ``exposure="fit"`` (the default) every comparison of
+   render and target first scales the render by one gain per channel
+   (:func:`gains`: the ratio of sums for one render, least squares with a
+   cross product for a pair), so that a target of another exposure than
+   Mitsuba's (another renderer, a photo) is not read as a different blur.
+   The lens directions are nearly orthogonal to the gain (defocus moves
+   light, it does not add or remove it), so this costs little precision.
+8. **Uncertainty.** The cluster jackknife (8x8-pixel clusters, for pixel
    filters that correlate neighbours; see :func:`covariance_pair`) of the
    last evaluation's estimating equation, from its two Jacobians and
    residuals; it includes the target's and the render's noise. Directions
@@ -227,16 +234,56 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
 # Levels: the scene and target at a resolution
 # --------------------------------------------------------------------------
 
+def gains(imgs, target, weight, xp=np):
+    """Per-channel gain between renders and the target (the exposure nuisance), shape (C,).
+
+    ``imgs``: one render (H, W, C) or two independent ones (2, H, W, C);
+    ``weight`` (H, W, 1) 0/1. One render: the ratio of masked sums
+    sum(w T) / sum(w I), which the render's noise does not bias (least squares
+    would: sum(I^2) carries the noise variance) and which barely depends on the
+    lens (defocus moves light about, it does not add or remove it). Two
+    renders: least squares, sum(w T (I_a + I_b) / 2) / sum(w I_a I_b), whose
+    denominator's expectation |E I|^2 carries no noise variance. A channel
+    without signal keeps gain 1. ``xp``: numpy, or jax.numpy inside the objectives.
+    """
+    if imgs.ndim == 4:
+        num = xp.sum(weight * target * (imgs[0] + imgs[1]), axis=(0, 1)) * 0.5
+        den = xp.sum(weight * imgs[0] * imgs[1], axis=(0, 1))
+    else:
+        num = xp.sum(weight * target, axis=(0, 1))
+        den = xp.sum(weight * imgs, axis=(0, 1))
+    ok = den > 1e-30 * xp.maximum(xp.abs(num), 1e-300)
+    return xp.where(ok & (num > 0), num / xp.where(ok, den, 1.0), 1.0)
+
+
+#: ``exposure`` values of :func:`fit`: "fit" makes one gain per channel between render and target
+#: a nuisance parameter (profiled out at every evaluation, see :func:`gains`); "fixed" takes the
+#: render's radiometry as the target's.
+EXPOSURES = ("fit", "fixed")
+
+
 @dataclass
 class Level:
     scene: object
     target: np.ndarray      # (h, w, c) float64, masked pixels zero
     weight: np.ndarray      # (h, w, 1) float64, 1 for used pixels, 0 otherwise
     factor: int
+    fit_gain: bool = True   # exposure="fit"
 
     @property
     def n_used(self) -> float:
         return float(self.weight.sum()) * self.target.shape[-1]
+
+    def gain(self, imgs) -> np.ndarray:
+        """:func:`gains` of one render or a pair (ones with exposure fixed)."""
+        if not self.fit_gain:
+            return np.ones(self.target.shape[-1])
+        return gains(np.asarray(imgs, dtype=np.float64), self.target, self.weight)
+
+    def residual(self, imgs) -> np.ndarray:
+        """Masked residual(s) g I - T of one render (H, W, C) or a pair (2, H, W, C), g = :meth:`gain`."""
+        imgs = np.asarray(imgs, dtype=np.float64)
+        return (self.gain(imgs) * imgs - self.target) * self.weight
 
 
 def _downsample(img: np.ndarray, k: int) -> np.ndarray:
@@ -244,17 +291,17 @@ def _downsample(img: np.ndarray, k: int) -> np.ndarray:
     return img[: h * k, : w * k].reshape(h, k, w, k, -1).mean(axis=(1, 3))
 
 
-def _level(scene, target, weight, k: int, spp: int, integrator) -> Level:
+def _level(scene, target, weight, k: int, spp: int, integrator, fit_gain: bool = True) -> Level:
     from .scenes import camera_dict, with_sensor
     if k == 1:
-        return Level(scene, target, weight, 1)
+        return Level(scene, target, weight, 1, fit_gain)
     h, w = target.shape[0] // k, target.shape[1] // k
     small = with_sensor(scene, camera_dict(scene, film={"type": "hdrfilm", "width": w, "height": h,
                                                         "rfilter": {"type": "box"}},
                                            sampler={"type": "independent", "sample_count": spp}))
     wt = _downsample(weight, k)
     tg = np.where(wt > 0, _downsample(target * weight, k) / np.maximum(wt, 1e-12), 0.0)
-    return Level(small, tg, (wt > 0.999).astype(np.float64), k)
+    return Level(small, tg, (wt > 0.999).astype(np.float64), k, fit_gain)
 
 
 def _coarse_factor(h: int, w: int, max_width: int = 64) -> int:
@@ -291,8 +338,8 @@ class _Run:
         """Host-side hook of the bridge: every renderer call becomes a history entry."""
         def count(kind, params, imgs, jacs=None):
             self.renders += 2 if kind == "pair" else 1
-            img = imgs.mean(axis=0) if kind == "pair" else imgs
-            r = (img.astype(np.float64) - level.target) * level.weight
+            r = level.residual(imgs)
+            r = r.mean(axis=0) if kind == "pair" else r
             self.log(kind, params, float(np.sum(r * r) / level.n_used))
             self.last = (kind, params, imgs, jacs)
             self._last_cov = self._last_arrays = None
@@ -303,7 +350,8 @@ class _Run:
         if self.last is None or self.last[0] != "pair" or self.last[3] is None:
             return None
         if self._last_arrays is None:
-            self._last_arrays = _pair_arrays(self.last[3], self.last[2], level.target, level.weight)
+            self._last_arrays = _pair_arrays(self.last[3], self.last[2], level.target, level.weight,
+                                             gain=level.gain(self.last[2]))
         return self._last_arrays
 
     def pair_covariance(self, level: Level, at=None):
@@ -404,9 +452,9 @@ def _optimistix_solver(name, rtol, atol):
 # Objectives: pure functions of (z, args); what is rendered is data in args
 # --------------------------------------------------------------------------
 #
-# args = (ctl, z_ref, target, weight, k): ctl the bridge's control array (renderer
+# args = (ctl, z_ref, target, weight, k, fit_gain): ctl the bridge's control array (renderer
 # handle, seeds, spp), k the normalisation (1 / sqrt(pixels) / scale for residuals,
-# 1 / (pixels * scale^2) for losses). Being module-level functions of array
+# 1 / (pixels * scale^2) for losses), fit_gain whether the exposure is profiled out (gains). Being module-level functions of array
 # arguments, each is traced and compiled once per image shape and solver: the
 # stages of a fit, and successive fits, reuse the compiled solver step.
 
@@ -418,13 +466,19 @@ def _to_lens(z, z_ref):
     return jnp.stack([z_ref / s, jnp.degrees(2.0 * jnp.arctan(jnp.exp(v)))])
 
 
+def _gain_jnp(imgs, target, weight, fit_gain):
+    import jax.numpy as jnp
+    return jnp.where(fit_gain, gains(imgs, target, weight, jnp), 1.0)
+
+
 def _residual_single(z, args):
-    """Least squares on one render, I(z) - T; its derivative from the Jacobian seed in ctl."""
+    """Least squares on one render, g I(z) - T (g: :func:`gains`, differentiated through); its derivative
+    from the Jacobian seed in ctl."""
     import jax.numpy as jnp
     from . import bridge
-    ctl, z_ref, target, weight, k = args
-    img = bridge.image(_to_lens(z, z_ref), ctl, target.shape)
-    return (img.astype(jnp.float64) - target) * weight * k, None
+    ctl, z_ref, target, weight, k, fit_gain = args
+    img = bridge.image(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64)
+    return (_gain_jnp(img, target, weight, fit_gain) * img - target) * weight * k, None
 
 
 @functools.cache
@@ -442,20 +496,31 @@ def _estimating():
     direction the image does not determine) are set to zero, so that the
     truncated-SVD solve takes no step there. Jacobian entries are clipped
     first (see CAP).
+
+    With the exposure fitted, the renders and Jacobians are scaled by the
+    pair's per-channel gain (:func:`gains`) before all this: the root is then
+    that of the joint problem in lens and gain. A leaves out the gain's own
+    derivative; the lens directions are nearly orthogonal to the gain's
+    (defocus conserves light: projecting the gain out of J changes the lens
+    standard errors by 0.03-2% on the examples), so Newton's convergence and
+    the covariance barely notice.
     """
     import jax
     import jax.numpy as jnp
     from . import bridge
 
     def parts(z, args):
-        ctl, z_ref, target, weight, k = args
+        ctl, z_ref, target, weight, k, fit_gain = args
         imgs, jacs = bridge.pair_data(_to_lens(z, z_ref), ctl, target.shape)
+        imgs = imgs.astype(jnp.float64)
+        gain = _gain_jnp(imgs, target, weight, fit_gain)  # the exposure, profiled out (its own
+        imgs = imgs * gain                                # derivative is left out of A: see _estimating)
         dl = jax.jacfwd(_to_lens)(z, z_ref)  # d lens / d z
-        jacs = jacs.astype(jnp.float64) * weight[None, ..., None]
+        jacs = jacs.astype(jnp.float64) * (weight[..., None] * gain[:, None])[None]
         # the cap on the host: numpy's quantile partitions where XLA's sorts (a large part of each step)
         cap = jax.pure_callback(_cap, jax.ShapeDtypeStruct((2,), jnp.float64), jacs, vmap_method="sequential")
         Jz = jnp.einsum("ihwck,kl->ihwcl", jnp.clip(jacs, -cap, cap), dl)
-        r = (imgs.astype(jnp.float64) - target[None]) * weight[None]
+        r = (imgs - target[None]) * weight[None]
         g = (jnp.einsum("hwck,hwc->k", Jz[1], r[0]) + jnp.einsum("hwck,hwc->k", Jz[0], r[1])) * k
         A = jnp.einsum("hwck,hwcl->kl", Jz[0], Jz[1]) * k
         lam, vec = jnp.linalg.eigh(A + A.T)
@@ -480,9 +545,9 @@ def _loss_corrected(z, args):
     """mean((I_a - T)(I_b - T)): expectation |E I - T|^2, no variance term."""
     import jax.numpy as jnp
     from . import bridge
-    ctl, z_ref, target, weight, k = args
-    imgs = bridge.image_pair(_to_lens(z, z_ref), ctl, target.shape)
-    r = (imgs.astype(jnp.float64) - target[None]) * weight[None]
+    ctl, z_ref, target, weight, k, fit_gain = args
+    imgs = bridge.image_pair(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64)
+    r = (_gain_jnp(imgs, target, weight, fit_gain) * imgs - target[None]) * weight[None]
     return jnp.sum(r[0] * r[1]) * k, None
 
 
@@ -490,8 +555,9 @@ def _loss_plain(z, args):
     """mean((I - T)^2) of one render (biased towards less blur at low spp; for comparison)."""
     import jax.numpy as jnp
     from . import bridge
-    ctl, z_ref, target, weight, k = args
-    r = (bridge.image(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64) - target) * weight
+    ctl, z_ref, target, weight, k, fit_gain = args
+    img = bridge.image(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64)
+    r = (_gain_jnp(img, target, weight, fit_gain) * img - target) * weight
     return jnp.sum(r * r) * k, None
 
 
@@ -821,10 +887,8 @@ def _corrected_loss(level, spp, seeds, lens, integrator):
     """mean((I_a - T)(I_b - T)) at half spp each, and its per-pixel terms (for a standard error)."""
     from .render import render
     f, a = lens
-    ra = (render(level.scene, focus_dist=f, defocus_angle=a, spp=max(1, spp // 2), seed=seeds[0],
-                 integrator=integrator) - level.target) * level.weight
-    rb = (render(level.scene, focus_dist=f, defocus_angle=a, spp=max(1, spp // 2), seed=seeds[1],
-                 integrator=integrator) - level.target) * level.weight
+    ra, rb = level.residual([render(level.scene, focus_dist=f, defocus_angle=a, spp=max(1, spp // 2), seed=sd,
+                                    integrator=integrator) for sd in seeds])
     terms = (ra * rb).sum(axis=-1)
     return float(terms.sum() / level.n_used), terms
 
@@ -893,12 +957,17 @@ def _cap(jacs) -> np.ndarray:
 JACKKNIFE = True
 
 
-def _pair_arrays(jacs, imgs, target, weight):
-    """(J_a, J_b, r_a, r_b) of a pair evaluation, float64, masked; the Jacobians clipped (see CAP)."""
-    J = np.multiply(np.asarray(jacs)[:2], weight[None, ..., None], dtype=np.float64)
+def _pair_arrays(jacs, imgs, target, weight, gain=None):
+    """(J_a, J_b, r_a, r_b) of a pair evaluation, float64, masked; the Jacobians clipped (see CAP).
+
+    ``gain`` (C,): the exposure (:func:`gains`), applied to renders and Jacobians (None: 1).
+    """
+    w = weight[None, ..., None] if gain is None else (weight[..., None] * np.asarray(gain)[:, None])[None]
+    J = np.multiply(np.asarray(jacs)[:2], w, dtype=np.float64)
     cap = _cap(J)
     np.clip(J, -cap, cap, out=J)
-    r = np.subtract(np.asarray(imgs)[:2], target[None], dtype=np.float64)
+    r = np.multiply(np.asarray(imgs)[:2], 1.0 if gain is None else np.asarray(gain), dtype=np.float64)
+    r -= target[None]
     r *= weight[None]
     return J[0], J[1], r[0], r[1]
 
@@ -912,7 +981,8 @@ def _pixel_outer(Ja: np.ndarray, Jb: np.ndarray) -> np.ndarray:
     return out
 
 
-def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray, step=None):
+def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray, step=None,
+                    gain=None):
     """Sandwich covariance for the paired estimating equation J_b^T r_a + J_a^T r_b = 0.
 
     ``jacs`` (2, H, W, C, 2) and ``imgs`` (2, H, W, C) from two independent
@@ -936,7 +1006,7 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     contribution by what the others leave, and tends to the sandwich as the
     clusters grow many.
     """
-    return _covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight), step=step)
+    return _covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight, gain=gain), step=step)
 
 
 def _covariance_of_pair(Ja, Jb, ra, rb, step=None):
@@ -982,7 +1052,7 @@ def _max_blur_px(scene, lens, depths) -> float:
 
 
 def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mask=None, seed=0, progress=True,
-        edges=True, unbiased=True, max_steps=40, rtol=1e-4, atol=1e-7, blind_spp=8) -> FitResult:
+        exposure="fit", edges=True, unbiased=True, max_steps=40, rtol=1e-4, atol=1e-7, blind_spp=8) -> FitResult:
     """Recover (focus_dist, defocus_angle) of the scene's camera from ``target``.
 
     ``scene``: a scene from :func:`thinlens.load_scene` (geometry, materials,
@@ -996,6 +1066,13 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
     estimating equation; BFGS and Nelder-Mead run every stage on the
     noise-corrected loss; ``mask``: optional (H, W) boolean of pixels to use;
     ``seed``: base Monte Carlo seed (runs are deterministic given it);
+    ``exposure``: "fit" (default) makes one gain per colour channel between
+    the renders and the target a nuisance parameter, profiled out at every
+    evaluation: a target from another renderer, or a photo, rarely shares
+    Mitsuba's exposure, and a gain of 1.05 left in the residual moved the
+    lens by 4% (it changes contrast, which the fit would take for blur);
+    fitting it costs the lens standard errors 0.03-2% on the examples.
+    "fixed": the renders' radiometry is the target's;
     ``edges``: passed to the Jacobian; ``unbiased=False`` turns the
     noise-bias corrections off (``solver`` on plain L2 with the exact
     derivative of the noisy render at every stage), for comparison only.
@@ -1004,6 +1081,9 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
     from .render import get_lens, sensor_of
     if solver not in SOLVERS:
         raise ValueError(f"solver: unknown value {solver!r}; expected one of {', '.join(SOLVERS)}")
+    if exposure not in EXPOSURES:
+        raise ValueError(f"exposure: unknown value {exposure!r}; expected one of {', '.join(EXPOSURES)}")
+    fit_gain = exposure == "fit"
     sensor_of(scene)
     warnings: list[str] = []
     init = _check_init(init)
@@ -1025,9 +1105,9 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
             raise ValueError("scene: the camera sees (almost) no geometry: nothing carries blur")
         z_lo, z_hi = float(np.percentile(depths, 2)), float(np.percentile(depths, 98))
         coords = Coords(z_ref=math.sqrt(z_lo * z_hi))
-        full = Level(scene, target, weight, 1)
+        full = Level(scene, target, weight, 1, fit_gain)
         k = _coarse_factor(*target.shape[:2])
-        coarse = _level(scene, target, weight, k, blind_spp, integrator)
+        coarse = _level(scene, target, weight, k, blind_spp, integrator, fit_gain)
 
         if init is None:
             candidates = _blind_search(coarse, coords, (z_lo, z_hi), blind_spp, seed, run, integrator)
@@ -1087,6 +1167,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         # evaluation carries them when that stage converged (after a failed stage it may
         # lie elsewhere); otherwise two Jacobians and a residual at fresh seeds.
         cov, gram = (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None)
+        gain = full.gain(run.last[2]) if cov is not None else None
         if cov is None:
             from .render import jacobian, render
             kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
@@ -1094,16 +1175,21 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
                 kw["edges"] = edges
             _, jac = jacobian(scene, seed=_seeds(seed, 50), **kw)
             _, jac2 = jacobian(scene, seed=_seeds(seed, 52), **kw)
-            resid = render(scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
-                           integrator=integrator) - target
+            img = render(scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
+                         integrator=integrator)
             run.renders += 3
-            cov = covariance(jac.astype(np.float64), resid, weight, jac2.astype(np.float64))
+            gain = full.gain(img)
+            resid = full.residual(img)
+            jac, jac2 = (j.astype(np.float64) * gain[:, None] for j in (jac, jac2))
+            cov = covariance(jac, resid, weight, jac2)
             gram = np.einsum("hwck,hwcl->kl", jac * weight[..., None], jac2 * weight[..., None])
             gram = 0.5 * (gram + gram.T)
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
         _identifiability(scene, lens, se, cov, gram, depths, warnings)
         converged = bool(ok)
         message = f"{msg}; rendered with {integrator_note}"
+        if fit_gain:
+            message += "; exposure fitted: target / render gain " + "/".join(f"{g:.4f}" for g in gain)
     finally:
         run.bar.close()
         from .render import set_lens
@@ -1130,8 +1216,7 @@ def _merge_basins(level, zs, spp, seed, coords, integrator, run, near=COARSE_NEA
 
     def loss(z):
         f, a = coords.to_lens_np(z)
-        r = (render(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=s, integrator=integrator)
-             - level.target) * level.weight
+        r = level.residual(render(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=s, integrator=integrator))
         run.renders += 1
         run.log("render", (f, a), float(np.sum(r * r) / level.n_used))
         return run.history[-1]["loss"]
@@ -1200,7 +1285,7 @@ class _Stages:
     def _args(self, level, ctl, k):
         import jax.numpy as jnp
         return (jnp.asarray(ctl), jnp.asarray(self.coords.z_ref), jnp.asarray(level.target),
-                jnp.asarray(level.weight), jnp.asarray(k))
+                jnp.asarray(level.weight), jnp.asarray(k), jnp.asarray(level.fit_gain))
 
     def _renderer(self, level):
         from .bridge import Renderer
@@ -1286,8 +1371,8 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=12
     for i, s in enumerate(s_grid):
         for j, v in enumerate(v_grid):
             f, a = coords.to_lens_np((s, v))
-            r = (render(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=blind_seed,
-                        integrator=integrator) - level.target) * level.weight
+            r = level.residual(render(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=blind_seed,
+                                      integrator=integrator))
             L[i, j] = float(np.sum(r * r) / level.n_used)
             run.renders += 1
             run.iteration = i * n_v + j

@@ -20,8 +20,11 @@ def _save(fig, path):
             os.unlink(tmp)
 
 
-def plot_fit(scene, target, result, path, spp=None):
-    """Loss against iteration and time, the parameter path, and target | fit | residual."""
+def plot_fit(scene, target, result, path, spp=None, exposure="fit"):
+    """Loss against iteration and time, the parameter path, and target | fit | residual.
+
+    ``exposure="fit"``: the fit image is scaled by its per-channel gain to the target, as in the fit.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -30,7 +33,12 @@ def plot_fit(scene, target, result, path, spp=None):
     h = [e for e in result.history if e["kind"] != "corrected"]
     fit_img = render(scene, focus_dist=result.focus_dist, defocus_angle=result.defocus_angle,
                      spp=spp or 256, seed=12345)
-    tgt = np.asarray(target, dtype=np.float64)[..., :3]
+    tgt = np.asarray(target, dtype=np.float64)
+    if exposure == "fit":
+        from .fitting import gains
+        ok = np.isfinite(tgt).all(axis=-1, keepdims=True)
+        fit_img = fit_img * gains(np.asarray(fit_img, dtype=np.float64), np.where(ok, tgt, 0.0), ok.astype(np.float64))
+    tgt = tgt[..., :3]
     res = fit_img[..., :3] - tgt
     fig = plt.figure(figsize=(13, 7.5))
     gs = fig.add_gridspec(2, 3)
