@@ -273,7 +273,7 @@ def test_exposure_is_a_nuisance_parameter_unless_fixed(example):
     kw = dict(init=(3.8, 2.3), spp=32, progress=False)
     ref = tl.fit(scene, target, **kw)
     bright = tl.fit(scene, 1.1 * target, **kw)
-    gain = lambda r: np.array([float(g) for g in r.message.split("render gain ")[1].split("/")])  # noqa: E731
+    gain = lambda r: np.array([float(g) for g in r.message.split("render gain ")[1].split(";")[0].split("/")])  # noqa: E731
     assert np.allclose(gain(bright), 1.1 * gain(ref), rtol=1e-3), (bright.message, ref.message)
     assert abs(bright.focus_dist - ref.focus_dist) < 0.1 * ref.focus_dist_stderr
     assert abs(bright.defocus_angle - ref.defocus_angle) < 0.1 * ref.defocus_angle_stderr
@@ -283,3 +283,55 @@ def test_exposure_is_a_nuisance_parameter_unless_fixed(example):
     assert z > 4, fixed.summary()
     with pytest.raises(ValueError, match="exposure"):
         tl.fit(scene, target, exposure="auto", **kw)
+
+
+def test_blur_score_test_is_null_on_noise_and_flags_a_depth_independent_blur():
+    """thinlens.fitting.blur_misfit on synthetic pairs: a smooth image, two noisy renders of it.
+
+    (With a real lens the defocus Jacobian takes up the part of the Laplacian that defocus can
+    explain; on a single fronto-parallel plane that is all of it, and the test has no power.)
+
+    Null: the target is the image itself (plus its own noise); |z| stays within 4 over 6 seeds
+    (a standard normal: under 1e-4 beyond; measured -1.29..+0.73). A target blurred by a Gaussian of
+    variance 0.3 px^2 (one explicit heat step): z far below -BLUR_Z (measured -13.8), and the
+    one-step estimate of the variance near 0.3 (measured 0.300).
+    """
+    from thinlens.fitting import BLUR_Z, _laplacian, blur_misfit
+    rng = np.random.default_rng(3)
+    h, w = 96, 128
+    y, x = np.mgrid[0:h, 0:w] / 1.7  # detail at a few pixels, as the examples' textures
+    base = (1.0 + 0.5 * np.sin(x) * np.cos(1.3 * y) + 0.3 * np.sin(2.1 * x + 0.7 * y))[..., None] * [1.0, 0.8, 0.6]
+    J = np.stack([np.gradient(base, axis=1), np.gradient(base, axis=0)], axis=-1)  # two directions, not the Laplacian's
+    weight = np.ones((h, w, 1))
+    zs = []
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        Ia, Ib, T = (base + 0.02 * rng.standard_normal(base.shape) for _ in range(3))
+        zs.append(blur_misfit(J, J, Ia - T, Ib - T, Ia, Ib, weight)[0])
+    assert max(map(abs, zs)) < 4, zs
+    s_true = 0.3
+    blurred = base + 0.5 * s_true * _laplacian(base)
+    rng = np.random.default_rng(11)
+    Ia, Ib = (base + 0.02 * rng.standard_normal(base.shape) for _ in range(2))
+    T = blurred + 0.02 * rng.standard_normal(base.shape)
+    z, s2 = blur_misfit(J, J, Ia - T, Ib - T, Ia, Ib, weight)
+    assert z < -BLUR_Z and abs(s2 / s_true - 1) < 0.3, (z, s2)
+
+
+def test_a_target_with_a_wider_pixel_filter_is_flagged():
+    """box_wall at 128x96, the target rendered with a Gaussian pixel filter, the scene's is box.
+
+    The fit takes the extra, depth-independent blur for defocus (+23% on the angle,
+    scripts/target_mismatch.py); its score test must say so. Measured z: -7.6 blind
+    (target_mismatch.py), -7.6 and -7.0 here (fit seeds 0 and 1); the box-filter target: -0.2, +0.3.
+    """
+    from thinlens.scenes import camera_dict, with_sensor
+    scene = tl.load_scene(example_path("box_wall"), width=128, height=96, spp=64)
+    film = {"type": "hdrfilm", "width": 128, "height": 96, "rfilter": {"type": "gaussian"}}
+    tl.set_lens(scene, focus_dist=8.0, defocus_angle=2.0)
+    target = np.array(mi.render(with_sensor(scene, camera_dict(scene, "thinlens", film=film)), spp=1024, seed=5),
+                      dtype=np.float32)
+    r = tl.fit(scene, target, init=(8.5, 2.2), spp=64, progress=False)
+    assert any(w.startswith("blur: the target is blurrier") for w in r.warnings), (r.warnings, r.message)
+    ok = tl.fit(scene, builtin_target(scene, 8.0, 2.0, spp=1024, seed=5), init=(8.5, 2.2), spp=64, progress=False)
+    assert not any(w.startswith("blur:") for w in ok.warnings), (ok.warnings, ok.message)

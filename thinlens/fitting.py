@@ -501,9 +501,9 @@ def _estimating():
     pair's per-channel gain (:func:`gains`) before all this: the root is then
     that of the joint problem in lens and gain. A leaves out the gain's own
     derivative; the lens directions are nearly orthogonal to the gain's
-    (defocus conserves light: projecting the gain out of J changes the lens
-    standard errors by 0.03-2% on the examples), so Newton's convergence and
-    the covariance barely notice.
+    (defocus conserves light: projecting the gain out of J raises the lens
+    standard errors by 0.02-1.9% on the examples, ``scripts/target_mismatch.py``), so
+    Newton's convergence and the covariance barely notice.
     """
     import jax
     import jax.numpy as jnp
@@ -1071,7 +1071,8 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
     evaluation: a target from another renderer, or a photo, rarely shares
     Mitsuba's exposure, and a gain of 1.05 left in the residual moved the
     lens by 4% (it changes contrast, which the fit would take for blur);
-    fitting it costs the lens standard errors 0.03-2% on the examples.
+    fitting it raises the lens standard errors by 0.02-1.9% on the examples
+    (``scripts/target_mismatch.py``).
     "fixed": the renders' radiometry is the target's;
     ``edges``: passed to the Jacobian; ``unbiased=False`` turns the
     noise-bias corrections off (``solver`` on plain L2 with the exact
@@ -1167,7 +1168,8 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         # evaluation carries them when that stage converged (after a failed stage it may
         # lie elsewhere); otherwise two Jacobians and a residual at fresh seeds.
         cov, gram = (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None)
-        gain = full.gain(run.last[2]) if cov is not None else None
+        paired_cov = cov is not None
+        gain = full.gain(run.last[2]) if paired_cov else None
         if cov is None:
             from .render import jacobian, render
             kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
@@ -1186,10 +1188,13 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
             gram = 0.5 * (gram + gram.T)
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
         _identifiability(scene, lens, se, cov, gram, depths, warnings)
+        blur_z = _blur_warning(run, full, gain, warnings) if paired_cov else None  # needs the final pair
         converged = bool(ok)
         message = f"{msg}; rendered with {integrator_note}"
-        if fit_gain:
+        if fit_gain and gain is not None:
             message += "; exposure fitted: target / render gain " + "/".join(f"{g:.4f}" for g in gain)
+        if blur_z is not None:
+            message += f"; depth-independent blur: score test z={blur_z:+.1f}"
     finally:
         run.bar.close()
         from .render import set_lens
@@ -1400,6 +1405,64 @@ def _grid_candidates(L: np.ndarray, most: int = 3, within: float = 1.5, pinhole_
             continue
         chosen.append((i, j))
     return chosen
+
+
+#: A warning when the score test of a lens-independent blur (:func:`blur_misfit`) is beyond
+#: BLUR_Z standard errors: under a correct model it is a standard normal.
+BLUR_Z = 5.0
+
+
+def _laplacian(img: np.ndarray) -> np.ndarray:
+    """5-point Laplacian of (H, W, C) per channel, edges replicated."""
+    p = np.pad(img, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    return p[:-2, 1:-1] + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:] - 4.0 * img
+
+
+def blur_misfit(Ja, Jb, ra, rb, Ia, Ib, weight):
+    """Score test for a blur the lens does not explain (another pixel filter, a soft photo): (z, sigma2_px).
+
+    The arrays of a pair evaluation (:func:`_pair_arrays`: masked, exposure
+    applied; ``Ia``, ``Ib`` the renders with the exposure applied). A Gaussian
+    blur of variance s (pixels^2) added to the render changes it by
+    ``D = Laplacian(I) / 2`` per unit of s (the heat equation). The score is
+    the pair's ``sum r_a D_b + r_b D_a`` (each residual meets the other
+    render's Laplacian: no noise correlation), with D first regressed on the
+    lens Jacobians (the lens is refitted to first order, and the residual's
+    systematic part at an evaluated lens off the estimate cancels); its
+    standard error from the 8x8-pixel cluster sums. Returns the z-score and
+    the one-step estimate of s: negative z, positive s: the target is blurrier
+    than the renders by a blur the same at every depth; positive z: sharper.
+    """
+    w = weight
+    Da, Db = 0.5 * _laplacian(Ia) * w, 0.5 * _laplacian(Ib) * w
+    A = np.einsum("hwck,hwcl->kl", Ja, Jb)
+    A = A + A.T
+    b = np.einsum("hwck,hwc->k", Ja, Db) + np.einsum("hwck,hwc->k", Jb, Da)
+    with np.errstate(all="ignore"):
+        beta = np.linalg.lstsq(A, b, rcond=1e-10)[0]
+    Da = Da - np.einsum("hwck,k->hwc", Ja, beta)
+    Db = Db - np.einsum("hwck,k->hwc", Jb, beta)
+    terms = _cluster_sums((ra * Db + rb * Da).sum(axis=-1))
+    score, var = float(terms.sum()), float(np.sum(terms ** 2))
+    info = 2.0 * float(np.sum(Da * Db))
+    z = score / math.sqrt(var) if var > 0 else 0.0
+    return z, (-score / info if info > 0 else math.nan)
+
+
+def _blur_warning(run, level, gain, warnings):
+    """:func:`blur_misfit` of the last pair evaluation, with a warning beyond BLUR_Z. Returns z."""
+    imgs = np.asarray(run.last[2], dtype=np.float64) * gain
+    z, s2 = blur_misfit(*run._pair(level), imgs[0], imgs[1], level.weight)
+    if abs(z) <= BLUR_Z:
+        return z
+    size = f"; about a Gaussian of {math.sqrt(s2):.2g} px" if z < 0 and s2 > 0 else ""
+    which = (f"blurrier than renders of the scene by a blur that is the same at every depth{size}: another "
+             "renderer's pixel filter, or a soft photo?" if z < 0 else
+             "sharper than renders of the scene where defocus cannot explain it: is the scene's pixel filter wider "
+             "than the target's?")
+    warnings.append(f"blur: the target is {which} (score test {abs(z):.0f} standard errors); focus_dist and "
+                    "defocus_angle take it for defocus and are biased: give the scene's film the target's rfilter")
+    return z
 
 
 def _identifiability(scene, lens, se, cov, gram, depths, warnings):
