@@ -721,9 +721,9 @@ REFINE_FRAC = 0.5
 #: The final stage ends at its first Newton step that moves both parameters by less than
 #: ONE_STEP standard errors; the point it reaches is the result (the one-step estimator, see
 #: _within_noise). Measured by ``scripts/one_step.py`` (30 blind fits, three examples, five
-#: lenses): the first step was under 8 in 26, the second in the other 4; the one-step and the
-#: iterated results differ by 0.13 standard errors (median), at most 1.2 on the spheres, where
-#: the iterates themselves circle over about one (edges make the fixed-seed render piecewise
+#: lenses): the first step was under 8 in 27, the second in the other 3; the one-step and the
+#: iterated results differ by 0.14 standard errors (median), at most 1.14, about what the
+#: iterates themselves circle over on the spheres (edges make the fixed-seed render piecewise
 #: constant).
 ONE_STEP = 8.0
 
@@ -1433,18 +1433,18 @@ def blur_misfit(Ja, Jb, ra, rb, Ia, Ib, weight):
     the one-step estimate of s: negative z, positive s: the target is blurrier
     than the renders by a blur the same at every depth; positive z: sharper.
     """
-    w = weight
-    Da, Db = 0.5 * _laplacian(Ia) * w, 0.5 * _laplacian(Ib) * w
-    A = np.einsum("hwck,hwcl->kl", Ja, Jb)
+    Da, Db = 0.5 * _laplacian(Ia) * weight, 0.5 * _laplacian(Ib) * weight
+    ja, jb = Ja.reshape(-1, 2), Jb.reshape(-1, 2)  # matrix products: BLAS, not einsum's generic loop
+    A = ja.T @ jb
     A = A + A.T
-    b = np.einsum("hwck,hwc->k", Ja, Db) + np.einsum("hwck,hwc->k", Jb, Da)
+    b = ja.T @ Db.ravel() + jb.T @ Da.ravel()
     with np.errstate(all="ignore"):
         beta = np.linalg.lstsq(A, b, rcond=1e-10)[0]
-    Da = Da - np.einsum("hwck,k->hwc", Ja, beta)
-    Db = Db - np.einsum("hwck,k->hwc", Jb, beta)
+    Da = Da - Ja @ beta
+    Db = Db - Jb @ beta
     terms = _cluster_sums((ra * Db + rb * Da).sum(axis=-1))
     score, var = float(terms.sum()), float(np.sum(terms ** 2))
-    info = 2.0 * float(np.sum(Da * Db))
+    info = 2.0 * float(np.vdot(Da, Db))
     z = score / math.sqrt(var) if var > 0 else 0.0
     return z, (-score / info if info > 0 else math.nan)
 
