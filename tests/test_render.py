@@ -134,3 +134,28 @@ def test_scalar_variant_renders_forward(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "(8, 12, 3) True" in r.stdout
+
+
+@pytest.mark.parametrize("rfilter", ["box", "gaussian"])
+def test_jacobian_through_the_path_integrator_matches_finite_differences(example, rfilter):
+    """The path integrator's symbolic loop: a second forward traversal through its traced graph
+    crashed Dr.Jit 1.5 (segfault); each tangent now has its own trace (same seed).
+
+    Interior term only, on the texture plane (no silhouettes), central differences at the same
+    seed (common random numbers): measured relative |J - FD| 0.013 / 0.015 (box) and
+    0.013 / 0.015 (gaussian, the film path) at 48x32, 32 spp; h = 4e-3.
+    """
+    import mitsuba as mi
+    from thinlens.scenes import camera_dict, with_sensor
+    scene = example("tilted_plane", width=48, height=32)
+    if rfilter != "box":
+        film = {"type": "hdrfilm", "width": 48, "height": 32, "rfilter": {"type": rfilter}}
+        scene = tl.load_scene(with_sensor(scene, camera_dict(scene, film=film)))
+    integ = mi.load_dict({"type": "path", "max_depth": 3})
+    _, J = tl.jacobian(scene, focus_dist=4, defocus_angle=3, spp=32, seed=1, integrator=integ, edges=False)
+
+    def r(f, a):
+        return tl.render(scene, focus_dist=f, defocus_angle=a, spp=32, seed=1, integrator=integ)
+    h = 4e-3
+    for k, fd in enumerate(((r(4 + h, 3) - r(4 - h, 3)) / (2 * h), (r(4, 3 + h) - r(4, 3 - h)) / (2 * h))):
+        assert np.linalg.norm(J[..., k] - fd) / np.linalg.norm(fd) < 0.05, k

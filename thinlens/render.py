@@ -214,14 +214,30 @@ def forward_tangents(integrator, scene, sensor, variables, *, seed, spp):
     the variables (e.g. a sensor's own attached parameters) must stay on the
     AD graph. One kernel per tangent, each recomputing the primal.
     """
-    img = integrator.render(scene, sensor, seed=int(seed), spp=int(spp or 0), develop=True, evaluate=False)
-    grads = []
-    for v in variables:
+    together = _one_graph_for_all_tangents(integrator)
+    img, grads = None, []
+    for k, v in enumerate(variables):
+        if img is None or not together:  # the same seed: the same samples for every tangent
+            img = integrator.render(scene, sensor, seed=int(seed), spp=int(spp or 0), develop=True, evaluate=False)
         dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
         grads.append(dr.grad(img))
         dr.clear_grad(img)
+        if not together:
+            dr.eval(img, grads[-1])
     dr.eval(img, grads)
     return _to_numpy(dr.detach(img)), [_to_numpy(g) for g in grads]
+
+
+def _one_graph_for_all_tangents(integrator) -> bool:
+    """Whether the tangents of several variables may be pushed through one traced render.
+
+    Dr.Jit 1.5 crashes (segfault in the AD traversal, CustomOp::forward) when a second
+    forward traversal goes through the graph of a symbolic loop (Mitsuba's ``path``,
+    ``volpath``, ... after a first traversal from another variable. ``direct`` has no loop: both
+    tangents come from one trace and one kernel. Any other integrator is traced once per
+    variable, with the same seed.
+    """
+    return integrator.class_name() == "DirectIntegrator"
 
 
 def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None, edges: bool = True):
@@ -276,34 +292,44 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
             sampler.set_sample_count(n_spp)
             sampler.set_samples_per_wavefront(n_spp)
             n = W * H * n_spp
-            sampler.seed(dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF), n)  # opaque: one kernel for every seed
-            idx = dr.arange(mi.UInt32, n) // n_spp
-            py = idx // W
-            px = idx - py * W
-            pos = mi.Vector2f(mi.Float(px), mi.Float(py)) + sampler.next_2d()
-            adjusted = pos * mi.ScalarVector2f(1.0 / W, 1.0 / H)
-            aperture = sampler.next_2d() if s.needs_aperture_sample() else mi.Point2f(0.5)
-            t_shutter = mi.Float(s.shutter_open())
-            if s.shutter_open_time() > 0:
-                t_shutter += sampler.next_1d() * s.shutter_open_time()
-            ray, ray_weight = s.sample_ray_differential(t_shutter, mi.Float(0.0), adjusted, aperture)
-            ray.scale_differential(dr.rsqrt(float(n_spp)))
-            spec, _, _ = integ.sample(scene, sampler, ray, None, True)
-            radiance = spec * ray_weight
-            grads = []
-            for v in (f, a):
+
+            def trace():
+                """The radiance of every sample, on the AD graph (the sampler seeded alike each time)."""
+                sampler.seed(dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF), n)  # opaque: one kernel for every seed
+                idx = dr.arange(mi.UInt32, n) // n_spp
+                py = idx // W
+                px = idx - py * W
+                pos = mi.Vector2f(mi.Float(px), mi.Float(py)) + sampler.next_2d()
+                adjusted = pos * mi.ScalarVector2f(1.0 / W, 1.0 / H)
+                aperture = sampler.next_2d() if s.needs_aperture_sample() else mi.Point2f(0.5)
+                t_shutter = mi.Float(s.shutter_open())
+                if s.shutter_open_time() > 0:
+                    t_shutter += sampler.next_1d() * s.shutter_open_time()
+                ray, ray_weight = s.sample_ray_differential(t_shutter, mi.Float(0.0), adjusted, aperture)
+                ray.scale_differential(dr.rsqrt(float(n_spp)))
+                spec, _, _ = integ.sample(scene, sampler, ray, None, True)
+                return spec * ray_weight
+
+            together = _one_graph_for_all_tangents(integ)
+            radiance, grads = None, []
+            for k, v in enumerate((f, a)):
+                if radiance is None or not together:
+                    radiance = trace()
                 dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
                 grads.append(dr.grad(radiance))
                 dr.clear_grad(radiance)
+                if not together:
+                    radiance = dr.detach(radiance)
+                    dr.eval(radiance, grads[-1])
             radiance = dr.detach(radiance)
-            dr.eval(radiance, grads)  # one kernel: radiance and both tangents per sample
+            dr.eval(radiance, grads)  # direct: one kernel, radiance and both tangents per sample
 
             def pixel_mean(x):
                 return np.stack([np.array(dr.block_reduce(dr.ReduceOp.Add, x[c], n_spp), dtype=np.float32)
                                  for c in range(3)], axis=-1).reshape(H, W, 3) / np.float32(n_spp)
             out = pixel_mean(radiance)
             jac = np.stack([pixel_mean(g) for g in grads], axis=-1)
-            del radiance, grads, spec, ray, sampler  # free the per-sample arrays before the edge term
+            del radiance, grads, sampler  # free the per-sample arrays before the edge term
         else:
             out, grads = forward_tangents(integ, scene, s, (f, a), seed=seed, spp=n_spp)
             jac = np.stack(grads, axis=-1)
