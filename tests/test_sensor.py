@@ -152,3 +152,13 @@ def test_light_tracing_through_sample_direction(example):
         got = tl.render(s, focus_dist=4.0, defocus_angle=angle, spp=2048, integrator=pt).astype(np.float64)
         d = (got - ref).mean(-1).ravel()
         assert abs(d.mean()) < 4 * d.std(ddof=1) / math.sqrt(d.size), (angle, d.mean(), d.std())
+
+
+def test_rendering_the_builtin_twin_leaves_the_scenes_sampler_alone(example):
+    """mi.render(twin, spp=N) sets the twin's sampler count; a shared sampler made the scene's own
+    spp (and fit()'s default) N for every later call."""
+    import mitsuba as mi
+    from thinlens.scenes import builtin_twin
+    scene = example("tilted_plane", spp=32)
+    mi.render(builtin_twin(scene), spp=1024, seed=1)
+    assert tl.sensor_of(scene).sampler().sample_count() == 32

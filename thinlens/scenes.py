@@ -95,7 +95,8 @@ def camera_dict(scene, kind: str = "dr_thinlens", *, focus_dist=None, defocus_an
     built-in, aperture_radius = focus_dist * tan(defocus_angle / 2)) or
     ``perspective`` (the pinhole). ``focus_dist``/``defocus_angle`` replace the
     scene's lens, ``film``/``sampler`` (dicts or objects) its film and sampler;
-    otherwise the scene's film and sampler objects are shared.
+    otherwise the scene's film object is shared and its sampler cloned (same type and
+    sample count: a seed gives the same samples).
     """
     import mitsuba as mi
     import numpy as np
@@ -108,7 +109,9 @@ def camera_dict(scene, kind: str = "dr_thinlens", *, focus_dist=None, defocus_an
     d = {"type": kind, "fov": float(np.asarray(s.x_fov).ravel()[0]), "fov_axis": "x",
          "near_clip": s.near_clip, "far_clip": s.far_clip,
          "to_world": mi.ScalarTransform4f(_matrix(s.to_world).astype(np.float32)),
-         "film": s.film() if film is None else film, "sampler": s.sampler() if sampler is None else sampler}
+         # the sampler is cloned: mi.render(twin, spp=N) sets its sampler's sample count, which on a
+         # shared sampler silently changed the scene's own spp (and fit()'s default) for later calls
+         "film": s.film() if film is None else film, "sampler": s.sampler().clone() if sampler is None else sampler}
     if kind == "dr_thinlens":
         d.update(focus_dist=float(f), defocus_angle=float(a), aperture=s.aperture)
     elif kind == "thinlens":
@@ -121,8 +124,9 @@ def camera_dict(scene, kind: str = "dr_thinlens", *, focus_dist=None, defocus_an
 def builtin_twin(scene, kind: str = "thinlens"):
     """The scene with Mitsuba's own camera (``thinlens`` or ``perspective``) in place of its dr_thinlens.
 
-    Same pose, fov, clip planes and lens; the film and sampler objects are
-    shared, so for one seed both render the same image (concentric aperture).
+    Same pose, fov, clip planes and lens; the film object is shared and the
+    sampler cloned, so for one seed both render the same image (concentric
+    aperture), and rendering the twin at some spp leaves the scene's own alone.
     Change its lens with :func:`set_builtin_lens`.
     """
     if kind not in ("thinlens", "perspective"):
