@@ -214,30 +214,35 @@ def forward_tangents(integrator, scene, sensor, variables, *, seed, spp):
     the variables (e.g. a sensor's own attached parameters) must stay on the
     AD graph. One kernel per tangent, each recomputing the primal.
     """
-    together = _one_graph_for_all_tangents(integrator)
-    img, grads = None, []
-    for k, v in enumerate(variables):
-        if img is None or not together:  # the same seed: the same samples for every tangent
-            img = integrator.render(scene, sensor, seed=int(seed), spp=int(spp or 0), develop=True, evaluate=False)
-        dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
-        grads.append(dr.grad(img))
-        dr.clear_grad(img)
-        if not together:
-            dr.eval(img, grads[-1])
-    dr.eval(img, grads)
-    return _to_numpy(dr.detach(img)), [_to_numpy(g) for g in grads]
+    img, grads = _push_tangents(
+        lambda: integrator.render(scene, sensor, seed=int(seed), spp=int(spp or 0), develop=True, evaluate=False),
+        variables, integrator)
+    return _to_numpy(img), [_to_numpy(g) for g in grads]
 
 
-def _one_graph_for_all_tangents(integrator) -> bool:
-    """Whether the tangents of several variables may be pushed through one traced render.
+def _push_tangents(trace, variables, integrator):
+    """The primal and the tangent of each AD variable, evaluated: ``trace()`` builds the AD graph of the output.
 
     Dr.Jit 1.5 crashes (segfault in the AD traversal, CustomOp::forward) when a second
     forward traversal goes through the graph of a symbolic loop (Mitsuba's ``path``,
-    ``volpath``, ... after a first traversal from another variable. ``direct`` has no loop: both
-    tangents come from one trace and one kernel. Any other integrator is traced once per
-    variable, with the same seed.
+    ``volpath``, ...) after a first traversal from another variable. With ``direct`` (no loop)
+    every tangent goes through one trace and the lot is one kernel; any other integrator is
+    traced once per variable (``trace`` seeds alike each time: the same samples).
     """
-    return integrator.class_name() == "DirectIntegrator"
+    together = integrator.class_name() == "DirectIntegrator"
+    out, grads = None, []
+    for v in variables:
+        if out is None or not together:
+            out = trace()
+        dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
+        grads.append(dr.grad(out))
+        dr.clear_grad(out)
+        if not together:
+            out = dr.detach(out)
+            dr.eval(out, grads[-1])
+    out = dr.detach(out)
+    dr.eval(out, grads)
+    return out, grads
 
 
 def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None, edges: bool = True):
@@ -310,19 +315,7 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
                 spec, _, _ = integ.sample(scene, sampler, ray, None, True)
                 return spec * ray_weight
 
-            together = _one_graph_for_all_tangents(integ)
-            radiance, grads = None, []
-            for k, v in enumerate((f, a)):
-                if radiance is None or not together:
-                    radiance = trace()
-                dr.forward_from(v, flags=dr.ADFlag.ClearVertices)
-                grads.append(dr.grad(radiance))
-                dr.clear_grad(radiance)
-                if not together:
-                    radiance = dr.detach(radiance)
-                    dr.eval(radiance, grads[-1])
-            radiance = dr.detach(radiance)
-            dr.eval(radiance, grads)  # direct: one kernel, radiance and both tangents per sample
+            radiance, grads = _push_tangents(trace, (f, a), integ)  # direct: one kernel for all three
 
             def pixel_mean(x):
                 return np.stack([np.array(dr.block_reduce(dr.ReduceOp.Add, x[c], n_spp), dtype=np.float32)
