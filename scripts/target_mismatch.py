@@ -14,7 +14,7 @@ directions (the image, per channel) projected out of J, relative to J^T J
 itself (one Jacobian at the truth, --target-spp/4 spp).
 
 Last, targets rendered with each of --filters as the film's pixel filter
-(the examples' is box; other renderers default to wider ones), fitted with
+(the examples' is box; many renderers default to wider ones), fitted with
 the defaults: a wider filter adds a blur that does not depend on depth, which
 the fit can only take for defocus. The scene's film must match the target's
 pixel reconstruction; the fit does not estimate it, but its score test for a
@@ -28,8 +28,7 @@ import argparse
 import math
 import sys
 
-#: A lens per example (as in scripts/bench_fit.py).
-TRUTHS = {"tilted_plane": (3.5, 2.5), "spheres": (6.5, 3.0), "box_wall": (8.0, 2.0)}
+from bench_fit import TRUTHS  # a lens per example
 
 
 def main(argv=None):
@@ -48,7 +47,7 @@ def main(argv=None):
     import numpy as np
 
     import thinlens as tl
-    from thinlens.fitting import BLUR_Z
+    from thinlens.fitting import BLUR_Z, reported_blur_z, reported_gains
     from thinlens.scenes import builtin_twin, camera_dict, example_path, with_sensor
 
     print("| scene (truth) | stderr ratio, gain fitted / fixed: focus_dist | defocus_angle |")
@@ -83,12 +82,14 @@ def main(argv=None):
                 ef, ea = r.focus_dist / truth[0] - 1, r.defocus_angle / truth[1] - 1
                 zf = (r.focus_dist - truth[0]) / r.focus_dist_stderr
                 za = (r.defocus_angle - truth[1]) / r.defocus_angle_stderr
-                reported = r.message.split("render gain ")[1].split(";")[0] if "render gain " in r.message else "-"
+                g_r = reported_gains(r)
+                reported = "-" if g_r is None else "/".join(f"{x:.4f}" for x in g_r)
                 print(f"| {name} ({truth[0]:g}, {truth[1]:g}) | {label} | {exposure} | {100 * ef:+.2f}% ({zf:+.1f}) | "
                       f"{100 * ea:+.2f}% ({za:+.1f}) | {reported} |", flush=True)
 
     def blur_z(r):
-        return float(r.message.split("score test z=")[1].split(";")[0]) if "score test z=" in r.message else math.nan
+        z = reported_blur_z(r)
+        return math.nan if z is None else z
 
     print()
     print("| scene (truth) | target's pixel filter | focus_dist error (in stderr) | defocus_angle error (in stderr) "

@@ -273,8 +273,8 @@ def test_exposure_is_a_nuisance_parameter_unless_fixed(example):
     kw = dict(init=(3.8, 2.3), spp=32, progress=False)
     ref = tl.fit(scene, target, **kw)
     bright = tl.fit(scene, 1.1 * target, **kw)
-    gain = lambda r: np.array([float(g) for g in r.message.split("render gain ")[1].split(";")[0].split("/")])  # noqa: E731
-    assert np.allclose(gain(bright), 1.1 * gain(ref), rtol=1e-3), (bright.message, ref.message)
+    from thinlens.fitting import reported_gains
+    assert np.allclose(reported_gains(bright), 1.1 * reported_gains(ref), rtol=1e-3), (bright.message, ref.message)
     assert abs(bright.focus_dist - ref.focus_dist) < 0.1 * ref.focus_dist_stderr
     assert abs(bright.defocus_angle - ref.defocus_angle) < 0.1 * ref.defocus_angle_stderr
     fixed = tl.fit(scene, 1.1 * target, exposure="fixed", **kw)
@@ -297,7 +297,6 @@ def test_blur_score_test_is_null_on_noise_and_flags_a_depth_independent_blur():
     one-step estimate of the variance near 0.3 (measured 0.300).
     """
     from thinlens.fitting import BLUR_Z, _laplacian, blur_misfit
-    rng = np.random.default_rng(3)
     h, w = 96, 128
     y, x = np.mgrid[0:h, 0:w] / 1.7  # detail at a few pixels, as the examples' textures
     base = (1.0 + 0.5 * np.sin(x) * np.cos(1.3 * y) + 0.3 * np.sin(2.1 * x + 0.7 * y))[..., None] * [1.0, 0.8, 0.6]

@@ -1192,9 +1192,9 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         converged = bool(ok)
         message = f"{msg}; rendered with {integrator_note}"
         if fit_gain and gain is not None:
-            message += "; exposure fitted: target / render gain " + "/".join(f"{g:.4f}" for g in gain)
+            message += f"; {_GAIN_TAG}" + "/".join(f"{g:.4f}" for g in gain)
         if blur_z is not None:
-            message += f"; depth-independent blur: score test z={blur_z:+.1f}"
+            message += f"; {_BLUR_TAG}{blur_z:+.1f}"
     finally:
         run.bar.close()
         from .render import set_lens
@@ -1408,7 +1408,8 @@ def _grid_candidates(L: np.ndarray, most: int = 3, within: float = 1.5, pinhole_
 
 
 #: A warning when the score test of a lens-independent blur (:func:`blur_misfit`) is beyond
-#: BLUR_Z standard errors: under a correct model it is a standard normal.
+#: BLUR_Z standard errors. Under a correct model it is centred, but wider than a standard normal:
+#: sd 1.39 and |z| up to 4.3 over 24 fits of the examples (``scripts/target_mismatch.py``).
 BLUR_Z = 5.0
 
 
@@ -1447,6 +1448,26 @@ def blur_misfit(Ja, Jb, ra, rb, Ia, Ib, weight):
     info = 2.0 * float(np.vdot(Da, Db))
     z = score / math.sqrt(var) if var > 0 else 0.0
     return z, (-score / info if info > 0 else math.nan)
+
+
+#: How fit()'s message reports the exposure gains and the blur score (read back by the functions below).
+_GAIN_TAG, _BLUR_TAG = "exposure fitted: target / render gain ", "depth-independent blur: score test z="
+
+
+def _tagged(message: str, tag: str):
+    return message.split(tag, 1)[1].split(";", 1)[0] if tag in message else None
+
+
+def reported_gains(result) -> np.ndarray | None:
+    """The per-channel exposure gains a :class:`FitResult`'s message reports (None: exposure fixed)."""
+    text = _tagged(result.message, _GAIN_TAG)
+    return None if text is None else np.array([float(g) for g in text.split("/")])
+
+
+def reported_blur_z(result) -> float | None:
+    """The blur score test's z a :class:`FitResult`'s message reports (None: not run, scalar solvers)."""
+    text = _tagged(result.message, _BLUR_TAG)
+    return None if text is None else float(text)
 
 
 def _blur_warning(run, level, gain, warnings):
