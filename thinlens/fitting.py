@@ -395,6 +395,11 @@ class _Run:
         decrement = 0.5 * float(g @ (vec * inv) @ vec.T @ g) / n
         return float(np.sum(ra * rb)) / n, var, decrement
 
+    def pair_terms(self, level: Level):
+        """Per-pixel terms (H, W) of the latest pair call's corrected loss: sum over channels of r_a r_b (else None)."""
+        arrays = self._pair(level)
+        return None if arrays is None else (arrays[2] * arrays[3]).sum(axis=-1)
+
     def log(self, kind, params, loss):
         self.history.append(dict(stage=self.stage, iteration=int(self.iteration), kind=kind,
                                  params=[float(params[0]), float(params[1])], loss=float(loss),
@@ -1134,17 +1139,25 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
             candidates = _merge_basins(coarse, zs, blind_spp * 2, seed, coords, integrator, run)
         # Stage B: the candidates at full resolution and spp/4, with common seeds; the better kept.
         spp_b = max(8, spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
-        zs, floor = [], None
+        zs, floor, scored = [], None, []
         for ci, z in enumerate(candidates):
             zr = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=REFINE_FRAC, floor=floor, ends=zs)[0]
             if zr is None:
                 continue
             zs.append(zr)
             pl = run.pair_loss(full)
+            scored.append(run.pair_terms(full))
             if pl is not None and (floor is None or pl[0] < floor[0]):
                 floor = pl
         if len(zs) > 1:
-            ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
+            # Ranked by the corrected loss of each stage's last evaluation: the stages share their
+            # seeds, so these are common-random-number losses already paid for, each at most a step
+            # within REFINE_FRAC standard errors from its stage's end. Other solvers: two renders each.
+            if all(t is not None for t in scored):
+                ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)),
+                                key=lambda r: r[0])
+            else:
+                ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
             (l0, z0_, t0_), (l1, z1_, t1_) = ranked[0], ranked[1]
             d = t1_ - t0_
             se = math.sqrt(float(np.sum(_cluster_sums(d[..., None]) ** 2))) / full.n_used
