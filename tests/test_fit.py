@@ -205,6 +205,9 @@ class _FixedCovariance:
     def pair_covariance(self, level, at=None):
         return self.cov, self.cov
 
+    def noise_covariance(self, level):
+        return self.cov
+
     def pair_loss(self, level):
         return None
 
@@ -334,3 +337,39 @@ def test_a_target_with_a_wider_pixel_filter_is_flagged():
     assert any(w.startswith("blur: the target is blurrier") for w in r.warnings), (r.warnings, r.message)
     ok = tl.fit(scene, builtin_target(scene, 8.0, 2.0, spp=1024, seed=5), init=(8.5, 2.2), spp=64, progress=False)
     assert not any(w.startswith("blur:") for w in ok.warnings), (ok.warnings, ok.message)
+
+
+def test_coarse_level_is_as_fine_as_the_grid_budget_allows():
+    from thinlens.fitting import GRID_SHAPE, _coarse_factor
+    n = GRID_SHAPE[0] * GRID_SHAPE[1]
+    assert _coarse_factor(192, 256, 64, 8) == 4      # the examples: 64 x 48, as before the budget
+    assert _coarse_factor(24, 32, 64, 8) == 1        # small films are not downsampled
+    assert _coarse_factor(120, 160, 64, 8) == 4      # 40 x 30 at the default spp ...
+    assert _coarse_factor(120, 160, 1024, 8) == 1    # ... full resolution where the final spp pays for it
+    for h, w, spp in ((192, 256, 256), (1080, 1920, 16), (120, 160, 256)):
+        k = _coarse_factor(h, w, spp, 8)
+        assert n * 8 <= spp * k * k                   # within the budget ...
+        finer = [j for j in range(1, k) if h % j == 0 and w % j == 0 and w // j > 64]
+        assert all(n * 8 > spp * j * j for j in finer)  # ... and no finer level is
+
+
+def test_noise_covariance_leaves_out_the_misfit_that_the_sandwich_carries():
+    from thinlens.fitting import _covariance_of_pair, _noise_covariance
+    rng = np.random.default_rng(3)
+    h, w = 64, 64
+    J = rng.normal(size=(h, w, 3, 2))
+    noise = 0.01
+    # far from the root: a systematic residual that varies from cluster to cluster
+    systematic = np.sin(np.arange(h)[:, None, None] / 5.0) * np.ones((h, w, 3))
+    covs = []
+    for r_sys in (0.0 * systematic, systematic):
+        ra = r_sys + noise * rng.normal(size=(h, w, 3))
+        rb = r_sys + noise * rng.normal(size=(h, w, 3))
+        Ja = J + 0.01 * rng.normal(size=J.shape)
+        Jb = J + 0.01 * rng.normal(size=J.shape)
+        covs.append((_covariance_of_pair(Ja, Jb, ra, rb)[0], _noise_covariance(Ja, Jb, ra, rb)))
+    (sand0, noise0), (sand1, noise1) = covs
+    # at the root the two agree; off it the sandwich grows by the misfit, the noise part barely
+    assert np.allclose(np.diag(noise0), np.diag(sand0), rtol=0.5)
+    assert np.all(np.diag(sand1) > 100 * np.diag(sand0))
+    assert np.all(np.diag(noise1) < 5 * np.diag(noise0))

@@ -304,13 +304,34 @@ def _level(scene, target, weight, k: int, spp: int, integrator, fit_gain: bool =
     return Level(small, tg, (wt > 0.999).astype(np.float64), k, fit_gain)
 
 
-def _coarse_factor(h: int, w: int, max_width: int = 64) -> int:
+#: The blind grid's sample budget: its renders together draw at most GRID_BUDGET times the
+#: samples of one render at the final spp (plus the launches' fixed cost). A fixed sample
+#: count spread over fewer, larger pixels has the same noise per coarse pixel, and finer
+#: pixels keep a small blur visible: the finest level within the budget is the best one.
+GRID_BUDGET = 1.0
+#: The blind grid's size: focus rows, aperture columns (see _blind_search).
+GRID_SHAPE = (12, 8)
+
+
+def _coarse_factor(h: int, w: int, spp: int, blind_spp: int, budget: float = GRID_BUDGET, max_width: int = 64) -> int:
+    """Downsampling factor k of the coarse level (a divisor of both sides; films of at least 16 x 8).
+
+    The smallest k at which the film is at most ``max_width`` pixels wide (a launch
+    that small costs its fixed overhead more than its samples) or at which the grid's
+    n = GRID_SHAPE[0] * GRID_SHAPE[1] renders at ``blind_spp`` fit the budget,
+    n * blind_spp / k^2 <= budget * spp; the largest valid k if neither holds. At
+    256 x 192 and 64 spp: k = 4 (64 x 48) both ways. A high final spp -- a noisy
+    integrator, a faint blur -- buys a finer grid: a path-traced floor at 160 x 120
+    and 1024 spp whose blur is 1-2.5 px had its grid at 40 x 30 miss the truth's
+    basin (docs/stability.md); at k = 1 the grid's best point lies beside the truth.
+    """
     g = math.gcd(h, w)
+    n = GRID_SHAPE[0] * GRID_SHAPE[1]
     best = 1
     for k in range(1, g + 1):
         if g % k == 0 and w // k >= 16 and h // k >= 8:
             best = k
-            if w // k <= max_width:
+            if w // k <= max_width or n * blind_spp <= budget * spp * k * k:
                 break
     return best
 
@@ -394,6 +415,11 @@ class _Run:
         inv = np.where(lam > 1e-12 * max(float(lam.max()), 1e-300), 1.0 / np.where(lam > 0, lam, 1.0), 0.0)
         decrement = 0.5 * float(g @ (vec * inv) @ vec.T @ g) / n
         return float(np.sum(ra * rb)) / n, var, decrement
+
+    def noise_covariance(self, level: Level):
+        """:func:`_noise_covariance` of the latest call if it was a pair with Jacobians (else None)."""
+        arrays = self._pair(level)
+        return None if arrays is None else _noise_covariance(*arrays)
 
     def pair_terms(self, level: Level):
         """Per-pixel terms (H, W) of the latest pair call's corrected loss: sum over channels of r_a r_b (else None)."""
@@ -735,9 +761,11 @@ ONE_STEP = 8.0
 
 def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
                   one_step=0.0, floor=None, ends=(), near=COARSE_NEAR):
-    """A ``settled`` test for the paired Newton stages, from the covariance of the last evaluation (covariance_pair).
+    """A ``settled`` test for the paired Newton stages, from the Monte Carlo covariance of the last evaluation.
 
-    Settled when the last step moved both parameters by less than ``frac`` of
+    The standard errors here are the noise's alone (:func:`_noise_covariance`):
+    far from the root the sandwich also carries the misfit's spread. Settled
+    when the last step moved both parameters by less than ``frac`` of
     their standard errors; when the iterate comes back to within ``frac``
     standard errors of where it was two steps before; or when the last
     ``window`` iterates stay within ``band`` standard errors: with fixed seeds
@@ -779,10 +807,9 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
             return True
         if _dist(y, y_prev) < xtol:
             return True
-        pc = run.pair_covariance(level)
-        if pc is None:
+        cov = run.noise_covariance(level)
+        if cov is None:
             return False
-        cov = pc[0]
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(2, np.inf)
         if np.all(np.abs(b - a) < (one_step if one_step > 0 else frac) * se):
             return True
@@ -1035,6 +1062,22 @@ def _covariance_of_pair(Ja, Jb, ra, rb, step=None):
     return (len(d) - 1) / len(d) * (d.T @ d), gram
 
 
+def _noise_covariance(Ja, Jb, ra, rb):
+    """The Monte Carlo part of the paired estimate's covariance (for stopping tests), from :func:`_pair_arrays`.
+
+    Per pixel cluster, h_c = sum (J_b^T r_a - J_a^T r_b): the systematic term J̄^T r̄,
+    common to both halves of the estimating function, cancels in the difference, while
+    its noise (the renders', and the Jacobians' times the residual) has about the
+    variance of the sum's. Returns A^-1 (sum_c h_c h_c^T) A^-1, A = J_a^T J_b + J_b^T J_a.
+    Far from the root the sandwich's cluster terms g_c carry the misfit, whose spread
+    over clusters made a long Newton step look shorter than half a standard error: a
+    path-traced scene's refinement stopped after one evaluation, 65% off on the angle.
+    """
+    gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
+    h = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) - np.einsum("hwck,hwc->hwk", Ja, rb))
+    return _sandwich(gram + gram.T, h.T @ h)
+
+
 def _sandwich(A, B):
     with np.errstate(all="ignore"):
         try:
@@ -1112,7 +1155,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         z_lo, z_hi = float(np.percentile(depths, 2)), float(np.percentile(depths, 98))
         coords = Coords(z_ref=math.sqrt(z_lo * z_hi))
         full = Level(scene, target, weight, 1, fit_gain)
-        k = _coarse_factor(*target.shape[:2])
+        k = _coarse_factor(*target.shape[:2], spp, blind_spp)
         coarse = _level(scene, target, weight, k, blind_spp, integrator, fit_gain)
 
         if init is None:
@@ -1141,18 +1184,19 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         spp_b = max(8, spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
         zs, floor, scored = [], None, []
         for ci, z in enumerate(candidates):
-            zr = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=REFINE_FRAC, floor=floor, ends=zs)[0]
+            zr, ok_b, _ = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=REFINE_FRAC, floor=floor, ends=zs)
             if zr is None:
                 continue
             zs.append(zr)
             pl = run.pair_loss(full)
-            scored.append(run.pair_terms(full))
+            scored.append(run.pair_terms(full) if ok_b else None)
             if pl is not None and (floor is None or pl[0] < floor[0]):
                 floor = pl
         if len(zs) > 1:
             # Ranked by the corrected loss of each stage's last evaluation: the stages share their
-            # seeds, so these are common-random-number losses already paid for, each at most a step
-            # within REFINE_FRAC standard errors from its stage's end. Other solvers: two renders each.
+            # seeds, so these are common-random-number losses already paid for, each a step of less
+            # than REFINE_FRAC noise standard errors from its stage's end. A stage that did not
+            # converge, and the other solvers: two fresh renders at each end (_rank).
             if all(t is not None for t in scored):
                 ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)),
                                 key=lambda r: r[0])
@@ -1367,7 +1411,7 @@ class _Stages:
         return (z3, ok3, f"{msg}; {msg2}; {msg3}") if ok3 else (z2, False, f"{msg}; {msg2}; {msg3}")
 
 
-def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=12, n_v=8):
+def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=GRID_SHAPE[0], n_v=GRID_SHAPE[1]):
     """Grid over scaled inverse focus and log tan(angle/2) at the coarse level; up to three starts.
 
     One render per grid point with common random numbers (plain L2: its noise
