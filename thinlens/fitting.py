@@ -16,8 +16,12 @@ The data's way through :func:`fit`:
 4. **Blind start** (no ``init``). A grid over the scene's depth range (from
    pinhole rays) and over tan(angle/2) from 0.15 pixel to 0.9 (84 degrees),
    at reduced resolution and spp, scored by plain L2 with common random
-   numbers. Up to three starts go on: the best points of focus rows apart
-   (the twin solution on the other side of the nearer depth is among them).
+   numbers. The resolution is the finest at which the grid's renders draw
+   at most the samples of one final render (GRID_BUDGET; at most 64 pixels
+   wide where that is finer): a faint blur needs the pixels, and the user's
+   spp says what the scene's noise needs. Up to three starts go on: the best
+   points of focus rows apart (the twin solution on the other side of the
+   nearer depth is among them).
 5. **Coarse refinement**: each candidate by the chosen solver at the coarse
    level (a few cheap iterations: only the basin matters there); candidates
    that end near each other with no loss barrier between are merged.
@@ -25,11 +29,13 @@ The data's way through :func:`fit`:
    (``optimistix.Newton``) on the estimating equation of two independent
    renders (below), first at spp/4 for every surviving candidate (one whose
    Newton model cannot reach the best loss so far is dropped at its first
-   evaluation; of the rest the better by the noise-corrected loss is kept,
-   with a warning when the runner-up is within noise), then at the final
-   spp with fresh seeds. The first ends when a step moves both parameters
-   by less than half their standard errors: the statistical precision, not
-   a float tolerance, decides when to stop. The final stage starts within a
+   evaluation; of the rest the better by the noise-corrected loss of its
+   last evaluation, at seeds they share, is kept, with a warning when the
+   runner-up is within noise), then at the final spp with fresh seeds. The
+   first ends when a step moves both parameters by less than half their
+   Monte Carlo standard errors (:func:`_noise_covariance`: far from the root
+   the sandwich's also carry the misfit): the statistical precision, not a
+   float tolerance, decides when to stop. The final stage starts within a
    few standard errors of its root and ends at its first Newton step
    shorter than ONE_STEP standard errors: the point that step reaches is
    the result (the one-step estimator), not evaluated again.
@@ -937,6 +943,18 @@ def _rank(level, zs, spp, seed, k, coords, integrator, run):
     return out
 
 
+#: Two refined candidates whose corrected losses differ by less than AMBIGUOUS standard errors
+#: of the difference are within noise: the fit warns that the runner-up is not ruled out.
+AMBIGUOUS = 3.0
+
+
+def _rank_gap(ranked, level) -> float:
+    """(loss of the runner-up - loss of the best) / its Monte Carlo standard error (pixel clusters), for :func:`_rank`'s output."""
+    (l0, _, t0), (l1, _, t1) = ranked[0], ranked[1]
+    se = math.sqrt(float(np.sum(_cluster_sums((t1 - t0)[..., None]) ** 2))) / level.n_used
+    return (l1 - l0) / se if se > 0 else math.inf
+
+
 def _cluster_sums(x: np.ndarray, k: int = CLUSTER) -> np.ndarray:
     """Sum an (H, W, ...) array over k x k pixel blocks (edge blocks partial)."""
     h, w = x.shape[:2]
@@ -1193,22 +1211,26 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
             if pl is not None and (floor is None or pl[0] < floor[0]):
                 floor = pl
         if len(zs) > 1:
-            # Ranked by the corrected loss of each stage's last evaluation: the stages share their
-            # seeds, so these are common-random-number losses already paid for, each a step of less
-            # than REFINE_FRAC noise standard errors from its stage's end. A stage that did not
-            # converge, and the other solvers: two fresh renders at each end (_rank).
+            # Ranked first by the corrected loss of each stage's last evaluation: the stages share
+            # their seeds, so these are common-random-number losses already paid for, each a step of
+            # less than REFINE_FRAC noise standard errors from its stage's end. Where that does not
+            # separate them by AMBIGUOUS standard errors (and where a stage did not converge, or for
+            # the other solvers), two fresh renders at each end at twice the spp decide (_rank): at
+            # the refinement's own spp a Gaussian-filtered box_wall target picked the worse of two
+            # candidates, 0.4 standard errors apart, whose loss at 256 spp was twice the other's.
+            ranked = None
             if all(t is not None for t in scored):
                 ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)),
                                 key=lambda r: r[0])
-            else:
+                if _rank_gap(ranked, full) < AMBIGUOUS:
+                    ranked = None
+            if ranked is None:
                 ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
-            (l0, z0_, t0_), (l1, z1_, t1_) = ranked[0], ranked[1]
-            d = t1_ - t0_
-            se = math.sqrt(float(np.sum(_cluster_sums(d[..., None]) ** 2))) / full.n_used
-            gap = (l1 - l0) / se if se > 0 else math.inf
+            z0_, z1_ = ranked[0][1], ranked[1][1]
+            gap = _rank_gap(ranked, full)
             a0_, a1_ = coords.to_lens_np(z0_), coords.to_lens_np(z1_)
             rel = abs(a0_[0] - a1_[0]) / a0_[0] + abs(a0_[1] - a1_[1]) / a0_[1]
-            if gap < 3 and rel > 0.02:
+            if gap < AMBIGUOUS and rel > 0.02:
                 warnings.append(f"ambiguous: a second solution focus_dist={a1_[0]:.4g}, defocus_angle={a1_[1]:.4g} "
                                 f"fits within noise ({gap:.1f} standard errors worse); "
                                 f"the twin on the other side of a depth is not ruled out by this image")
@@ -1466,7 +1488,7 @@ def _grid_candidates(L: np.ndarray, most: int = 3, within: float = 1.5, pinhole_
 
 #: A warning when the score test of a lens-independent blur (:func:`blur_misfit`) is beyond
 #: BLUR_Z standard errors. Under a correct model it is centred, but wider than a standard normal:
-#: sd 1.39 and |z| up to 4.3 over 24 fits of the examples (``scripts/target_mismatch.py``).
+#: sd 1.36 and |z| up to 4.3 over 24 fits of the examples (``scripts/target_mismatch.py``).
 BLUR_Z = 5.0
 
 
