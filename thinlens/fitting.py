@@ -29,9 +29,10 @@ The data's way through :func:`fit`:
    (``optimistix.Newton``) on the estimating equation of two independent
    renders (below), first at spp/4 for every surviving candidate (one whose
    Newton model cannot reach the best loss so far is dropped at its first
-   evaluation; of the rest the better by the noise-corrected loss of its
-   last evaluation, at seeds they share, is kept, with a warning when the
-   runner-up is within noise), then at the final spp with fresh seeds. The
+   evaluation; of the rest the better by the noise-corrected loss is kept,
+   with a warning when the runner-up is within noise: the stages' last
+   evaluations, at seeds they share, decide when they are clear, fresh
+   renders otherwise), then at the final spp with fresh seeds. The
    first ends when a step moves both parameters by less than half their
    Monte Carlo standard errors (:func:`_noise_covariance`: far from the root
    the sandwich's also carry the misfit): the statistical precision, not a
