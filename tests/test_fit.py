@@ -202,9 +202,6 @@ class _FixedCovariance:
     def __init__(self, se):
         self.cov = np.diag(np.asarray(se, dtype=float) ** 2)
 
-    def pair_covariance(self, level, at=None):
-        return self.cov, self.cov
-
     def noise_covariance(self, level):
         return self.cov
 
@@ -369,7 +366,9 @@ def test_noise_covariance_leaves_out_the_misfit_that_the_sandwich_carries():
         Jb = J + 0.01 * rng.normal(size=J.shape)
         covs.append((_covariance_of_pair(Ja, Jb, ra, rb)[0], _noise_covariance(Ja, Jb, ra, rb)))
     (sand0, noise0), (sand1, noise1) = covs
-    # at the root the two agree; off it the sandwich grows by the misfit, the noise part barely
+    # at the root the two agree; off it the sandwich grows by the misfit, the noise part barely.
+    # Over seeds 0-7 of this set-up: noise0 / sand0 0.69-1.39, sand1 / sand0 5100-16300, and
+    # noise1 / noise0 1.04-2.07 (the Jacobians' noise times the systematic residual is noise too)
     assert np.allclose(np.diag(noise0), np.diag(sand0), rtol=0.5)
     assert np.all(np.diag(sand1) > 100 * np.diag(sand0))
     assert np.all(np.diag(noise1) < 5 * np.diag(noise0))

@@ -358,7 +358,6 @@ class _Run:
         self.iteration = 0
         self.bar = None
         self.last = None  # (kind, (f, a), images, jacobians or None) of the latest renderer call
-        self._last_cov = None
         self._last_arrays = None
         self.step_start = 0  # history index of the current solver step's first evaluation
 
@@ -370,7 +369,7 @@ class _Run:
             r = r.mean(axis=0) if kind == "pair" else r
             self.log(kind, params, float(np.sum(r * r) / level.n_used))
             self.last = (kind, params, imgs, jacs)
-            self._last_cov = self._last_arrays = None
+            self._last_arrays = None
         return count
 
     def _pair(self, level: Level):
@@ -382,23 +381,18 @@ class _Run:
                                              gain=level.gain(self.last[2]))
         return self._last_arrays
 
-    def pair_covariance(self, level: Level, at=None):
-        """:func:`covariance_pair` of the latest call if it was a pair with Jacobians (else None).
+    def pair_covariance(self, level: Level, at):
+        """:func:`covariance_pair` of the latest call if it was a pair with Jacobians (else None), at the lens ``at``.
 
-        ``at``: the lens (focus_dist, defocus_angle) the covariance is for, when
-        it is not the evaluated one (the one-step estimate lies a Newton step
-        away); the estimating function's cluster terms are carried there to
-        first order. Without ``at``, computed once per call.
+        ``at`` (focus_dist, defocus_angle): where the covariance is for -- the
+        one-step estimate lies a Newton step from the evaluated lens, and the
+        estimating function's cluster terms are carried there to first order.
         """
         arrays = self._pair(level)
         if arrays is None:
             return None
-        if at is not None:
-            step = np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
-            return _covariance_of_pair(*arrays, step=step)
-        if self._last_cov is None:
-            self._last_cov = _covariance_of_pair(*arrays)
-        return self._last_cov
+        step = np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
+        return _covariance_of_pair(*arrays, step=step)
 
     def pair_loss(self, level: Level):
         """The latest pair call's corrected loss, its Monte Carlo variance and Newton decrement (else None).
