@@ -18,28 +18,6 @@ def test_render_shape_dtype_and_determinism(example):
     assert not np.array_equal(a, tl.render(s, seed=6))
 
 
-@pytest.mark.parametrize("name", ["box_wall", "path"])
-def test_render_lenses_is_render_at_each_lens(example, name):
-    """The recorded-and-replayed renders are render()'s images bit for bit, lens by lens.
-
-    Through Mitsuba's ``direct`` (one kernel) and ``path`` (a symbolic loop), with a
-    pinhole in the middle (another kernel: rendered one by one) and the first lens
-    again after it. A replay runs no Python, so the sensor's attributes would be the
-    recording's: the scene's lens must be the last one afterwards.
-    """
-    s = example("box_wall", spp=8)
-    kw = {"integrator": mi.load_dict({"type": "path", "max_depth": 3})} if name == "path" else {}
-    lenses = [(7.0, 2.0), (9.5, 0.7), (6.0, 0.0), (12.0, 3.5), (7.0, 2.0)]
-    imgs = list(tl.render_lenses(s, lenses, seed=3, **kw))
-    for (f, a), img in zip(lenses, imgs, strict=True):
-        assert np.array_equal(img, tl.render(s, focus_dist=f, defocus_angle=a, seed=3, **kw)), (f, a)
-    assert not np.array_equal(imgs[0], imgs[1])
-    list(tl.render_lenses(s, lenses[:2], seed=3, **kw))
-    assert tl.get_lens(s) == pytest.approx(lenses[1])
-    with pytest.raises(ValueError, match="focus_dist"):
-        tl.render_lenses(s, [(7.0, 2.0), (-1.0, 2.0)])  # at the call, before any render
-
-
 def test_jacobian_matches_central_differences(example):
     """Interior derivatives on the tilted plane (no occlusion edges) against CRN finite differences.
 

@@ -1433,8 +1433,7 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=GR
 
     One render per grid point with common random numbers (plain L2: its noise
     bias towards less blur is far smaller than the grid spacing; the
-    refinement stages remove it), the kernels recorded once and replayed
-    (:func:`thinlens.render.render_lenses`).
+    refinement stages remove it).
     """
     from .render import film_size, sensor_of
     z_lo, z_hi = depth_range
@@ -1444,17 +1443,19 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=GR
     pix = 2 * math.tan(math.radians(x_fov) / 2) / (w * level.factor)  # full-resolution pixel
     t_grid = np.geomspace(0.15 * pix, 0.9, n_v)  # up to ~84 degrees: wide apertures in shallow scenes
     v_grid = np.log(t_grid)
-    from .render import render_lenses
-    lenses = [coords.to_lens_np((s, v)) for s in s_grid for v in v_grid]
-    L = np.empty(n_s * n_v)
+    from .render import render
+    blind_seed = _seeds(seed, 0)
+    L = np.empty((n_s, n_v))
     run.stage = "blind"
-    for n, img in enumerate(render_lenses(level.scene, lenses, spp=spp, seed=_seeds(seed, 0), integrator=integrator)):
-        r = level.residual(img)
-        L[n] = float(np.sum(r * r) / level.n_used)
-        run.renders += 1
-        run.iteration = n
-        run.log("render", tuple(lenses[n]), L[n])
-    L = L.reshape(n_s, n_v)
+    for i, s in enumerate(s_grid):
+        for j, v in enumerate(v_grid):
+            f, a = coords.to_lens_np((s, v))
+            r = level.residual(render(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=blind_seed,
+                                      integrator=integrator))
+            L[i, j] = float(np.sum(r * r) / level.n_used)
+            run.renders += 1
+            run.iteration = i * n_v + j
+            run.log("render", (f, a), L[i, j])
     return [np.array([s_grid[i], v_grid[j]]) for i, j in _grid_candidates(L)]
 
 

@@ -205,58 +205,6 @@ def render(scene, *, focus_dist=None, defocus_angle=None, spp=None, seed=0, inte
     return out
 
 
-def render_lenses(scene, lenses, *, spp=None, seed=0, integrator=None):
-    """:func:`render` at each (focus_dist, defocus_angle) of ``lenses``, all with ``seed``: a generator of images.
-
-    Common random numbers: image i is exactly ``render(scene, focus_dist=f_i,
-    defocus_angle=a_i, spp=spp, seed=seed)``. The renders differ only in the
-    two lens values, so on a JIT variant the kernels of one render are
-    recorded once (``dr.freeze``) and replayed with new values: what is saved
-    is the trace of the whole integrator per render, which dominates small
-    renders (the blind grid's 64x48 at 8 spp: about half of each). A pinhole
-    (angle 0 draws no lens sample, another kernel) and a scene whose render
-    cannot be recorded are rendered one by one as :func:`render`. Values are
-    validated before anything is rendered; the scene's lens is the last one
-    afterwards.
-    """
-    lenses = [(check_focus_dist(f), check_defocus_angle(a)) for f, a in lenses]
-    return _render_lenses(scene, lenses, _check_spp(spp) or 0, int(seed), integrator or scene.integrator())
-
-
-def _render_lenses(scene, lenses, spp, seed, integ):
-    replay = dr.is_jit_v(mi.Float) and hasattr(dr, "freeze")
-
-    def one(scene, f, a, seed):
-        p = mi.traverse(sensor_of(scene))
-        p["focus_dist"], p["defocus_angle"] = f, a
-        p.update()
-        with dr.suspend_grad():
-            return integ.render(scene, sensor_of(scene), seed=seed, spp=spp, develop=True, evaluate=True)
-
-    frozen, recorded = (dr.freeze(one) if replay else None), False
-    try:
-        for f, a in lenses:
-            if frozen is not None and a > 0.0:
-                try:
-                    img = frozen(scene, dr.opaque(mi.Float, f), dr.opaque(mi.Float, a), dr.opaque(mi.UInt32, seed))
-                except Exception:
-                    if recorded:  # it recorded this render before: not a scene it cannot record
-                        raise
-                    frozen = None
-                else:
-                    recorded = True
-                    out = _to_numpy(img)
-                    if not np.all(np.isfinite(out)):
-                        raise FloatingPointError(f"render produced {np.count_nonzero(~np.isfinite(out))} "
-                                                 "non-finite pixels")
-                    yield out
-                    continue
-            yield render(scene, focus_dist=f, defocus_angle=a, spp=spp or None, seed=seed, integrator=integ)
-    finally:
-        if lenses:  # a replay runs no Python: the sensor's attributes are those of the recording
-            set_lens(scene, focus_dist=lenses[-1][0], defocus_angle=lenses[-1][1])
-
-
 def forward_tangents(integrator, scene, sensor, variables, *, seed, spp):
     """Render with ``integrator`` and push a unit tangent of each AD variable forward.
 
