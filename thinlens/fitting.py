@@ -1054,11 +1054,16 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     return _covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight, gain=gain), step=step)
 
 
+def _pair_halves(Ja, Jb, ra, rb):
+    """The paired estimate's pieces: symmetrised J_a^T J_b (2 x 2), and per pixel (H, W, 2) J_b^T r_a and J_a^T r_b."""
+    gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
+    return 0.5 * (gram + gram.T), np.einsum("hwck,hwc->hwk", Jb, ra), np.einsum("hwck,hwc->hwk", Ja, rb)
+
+
 def _covariance_of_pair(Ja, Jb, ra, rb, step=None):
     """:func:`covariance_pair` from the arrays of :func:`_pair_arrays`."""
-    gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
-    gram = 0.5 * (gram + gram.T)
-    g = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) + np.einsum("hwck,hwc->hwk", Ja, rb))
+    gram, ba, ab = _pair_halves(Ja, Jb, ra, rb)
+    g = _cluster_sums(ba + ab)
     Ac = _cluster_sums(_pixel_outer(Ja, Jb))
     Ac = Ac + np.swapaxes(Ac, 1, 2)
     if step is not None:
@@ -1086,9 +1091,9 @@ def _noise_covariance(Ja, Jb, ra, rb):
     over clusters made a long Newton step look shorter than half a standard error: a
     path-traced scene's refinement stopped after one evaluation, 65% off on the angle.
     """
-    gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
-    h = _cluster_sums(np.einsum("hwck,hwc->hwk", Jb, ra) - np.einsum("hwck,hwc->hwk", Ja, rb))
-    return _sandwich(gram + gram.T, h.T @ h)
+    gram, ba, ab = _pair_halves(Ja, Jb, ra, rb)
+    h = _cluster_sums(ba - ab)
+    return _sandwich(2.0 * gram, h.T @ h)
 
 
 def _sandwich(A, B):
@@ -1213,16 +1218,15 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
             # the other solvers), two fresh renders at each end at twice the spp decide (_rank): at
             # the refinement's own spp a Gaussian-filtered box_wall target picked the worse of two
             # candidates, 0.4 standard errors apart, whose loss at 256 spp was twice the other's.
-            ranked = None
+            gap = -math.inf
             if all(t is not None for t in scored):
                 ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)),
                                 key=lambda r: r[0])
-                if _rank_gap(ranked, full) < AMBIGUOUS:
-                    ranked = None
-            if ranked is None:
+                gap = _rank_gap(ranked, full)
+            if gap < AMBIGUOUS:
                 ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
+                gap = _rank_gap(ranked, full)
             z0_, z1_ = ranked[0][1], ranked[1][1]
-            gap = _rank_gap(ranked, full)
             a0_, a1_ = coords.to_lens_np(z0_), coords.to_lens_np(z1_)
             rel = abs(a0_[0] - a1_[0]) / a0_[0] + abs(a0_[1] - a1_[1]) / a0_[1]
             if gap < AMBIGUOUS and rel > 0.02:
