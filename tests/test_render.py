@@ -159,3 +159,53 @@ def test_jacobian_through_the_path_integrator_matches_finite_differences(example
     h = 4e-3
     for k, fd in enumerate(((r(4 + h, 3) - r(4 - h, 3)) / (2 * h), (r(4, 3 + h) - r(4, 3 - h)) / (2 * h))):
         assert np.linalg.norm(J[..., k] - fd) / np.linalg.norm(fd) < 0.05, k
+
+
+LENSES = [(2.5, 1.0), (4.0, 3.0), (6.0, 0.5), (3.0, 6.0), (9.0, 2.0)]
+
+
+@pytest.mark.parametrize("name,integrator", [("spheres", None), ("tilted_plane", {"type": "path", "max_depth": 3})])
+def test_render_lenses_are_the_renders_at_the_same_seed(example, name, integrator):
+    """The mosaic's tiles are render() at each lens with the same seed, up to float rounding of the film position.
+
+    Measured: at most 5.8e-5 apart (15 lenses, three examples, 64x48 at 8 spp), where
+    two seeds differ by 0.004-0.013 RMSE; the bound is 3x the former, and the renders
+    at another seed must differ by over 20x it.
+    """
+    from thinlens.render import render_lenses
+    s = example(name, spp=8)
+    integ = None if integrator is None else mi.load_dict(integrator)
+    tiles = render_lenses(s, LENSES, spp=8, seed=3, integrator=integ)
+    assert tiles.shape == (len(LENSES), H, W, 3)
+    for (f, a), tile in zip(LENSES, tiles):
+        ref = tl.render(s, focus_dist=f, defocus_angle=a, spp=8, seed=3, integrator=integ)
+        other = tl.render(s, focus_dist=f, defocus_angle=a, spp=8, seed=4, integrator=integ)
+        assert np.abs(tile - ref).max() <= 2e-4
+        assert np.abs(other - ref).max() > 20 * 2e-4
+
+
+def test_render_lenses_falls_back_where_a_mosaic_cannot_stand_for_the_film(example):
+    """A Gaussian pixel filter would splat across tile borders: the lenses are then rendered one by one.
+
+    (Equal up to the order of the filter's atomic splats, which float addition notices.)
+    """
+    from thinlens.render import _mosaic_film, render_lenses
+    s = tl.load_scene(example_path("spheres"), width=W, height=H, spp=8)
+    sensor_dict = tl.scenes.camera_dict(s, film={"type": "hdrfilm", "width": W, "height": H})  # Gaussian filter
+    g = tl.scenes.with_sensor(s, sensor_dict)
+    assert _mosaic_film(tl.sensor_of(g).film()) is None
+    tiles = render_lenses(g, LENSES[:2], spp=8, seed=3)
+    for (f, a), tile in zip(LENSES[:2], tiles):
+        assert np.abs(tile - tl.render(g, focus_dist=f, defocus_angle=a, spp=8, seed=3)).max() <= 1e-5
+
+
+def test_mosaic_sensor_refuses_bad_tiles_and_lens_counts():
+    import thinlens.mosaic  # noqa: F401  (registers dr_thinlens_mosaic)
+    film = {"type": "hdrfilm", "width": 30, "height": 20, "rfilter": {"type": "box"}}
+    with pytest.raises(Exception, match="tiles_x, tiles_y"):
+        mi.load_dict({"type": "dr_thinlens_mosaic", "tiles_x": 4, "tiles_y": 2, "film": film})
+    sensor = mi.load_dict({"type": "dr_thinlens_mosaic", "tiles_x": 3, "tiles_y": 2, "film": film})
+    p = mi.traverse(sensor)
+    p["focus_dist"] = mi.Float([1.0, 2.0])
+    with pytest.raises(ValueError, match="focus_dist: 2 values for 6 tiles"):
+        p.update()

@@ -5,6 +5,7 @@ Read the data's way through the package in this order:
 ``backend``   variant choice and the LLVM check
 ``aperture``  unit-disk sampling (concentric, rejection)
 ``sensor``    the ``dr_thinlens`` Mitsuba sensor
+``mosaic``    many lenses in one launch (a mosaic sensor and its sampler)
 ``scenes``    bundled examples and their textures
 ``render``    load_scene, render, jacobian
 ``imageio``   EXR/PNG I/O with metadata
@@ -30,7 +31,7 @@ _auto_variant()  # dr_thinlens subclasses the active variant's mi.Sensor
 
 from .imageio import read_image, write_exr  # noqa: E402
 from .render import (builtin_thinlens_params, film_size, get_lens, jacobian,  # noqa: E402
-                     lens_from_builtin, load_scene, render, render_progressive, sensor_of, set_lens)
+                     lens_from_builtin, load_scene, render, render_lenses, render_progressive, sensor_of, set_lens)
 from .sensor import defocus_radius  # noqa: E402
 
 _LAZY = {"fit": "fitting", "FitResult": "fitting", "SOLVERS": "fitting", "lens_image": "bridge"}

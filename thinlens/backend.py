@@ -105,12 +105,13 @@ def set_variant(name: str | None = None) -> str:
         mi.set_variant(name)
     import importlib
     import sys as _sys
-    mod = _sys.modules.get(__package__ + ".sensor")
-    if mod is None:
-        mod = importlib.import_module(".sensor", __package__)
-    elif mod.VARIANT != name:  # the class subclasses one variant's mi.Sensor
-        mod = importlib.reload(mod)
-    mod.register()
+    for module in (".sensor", ".mosaic"):  # in this order: the mosaic's sensor subclasses dr_thinlens
+        mod = _sys.modules.get(__package__ + module)
+        if mod is None:
+            mod = importlib.import_module(module, __package__)
+        elif mod.VARIANT != name:  # the classes subclass one variant's mi.Sensor / mi.Sampler
+            mod = importlib.reload(mod)
+        mod.register()
     return name
 
 

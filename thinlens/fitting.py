@@ -19,7 +19,9 @@ The data's way through :func:`fit`:
    numbers. The resolution is the finest at which the grid's renders draw
    at most the samples of one final render (GRID_BUDGET; at most 64 pixels
    wide where that is finer): a faint blur needs the pixels, and the user's
-   spp says what the scene's noise needs. Up to three starts go on: the best
+   spp says what the scene's noise needs. The grid's images are rendered in
+   one launch (:func:`thinlens.render.render_lenses`), with the common random
+   numbers of one seed. Up to three starts go on: the best
    points of focus rows apart (the twin solution on the other side of the
    nearer depth is among them).
 5. **Coarse refinement**: each candidate by the chosen solver at the coarse
@@ -1437,7 +1439,9 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=GR
 
     One render per grid point with common random numbers (plain L2: its noise
     bias towards less blur is far smaller than the grid spacing; the
-    refinement stages remove it).
+    refinement stages remove it), all in one launch
+    (:func:`thinlens.render.render_lenses`: the renders are small, and launched
+    one by one their fixed overhead cost several renders at the final settings).
     """
     from .render import film_size, sensor_of
     z_lo, z_hi = depth_range
@@ -1447,19 +1451,17 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=GR
     pix = 2 * math.tan(math.radians(x_fov) / 2) / (w * level.factor)  # full-resolution pixel
     t_grid = np.geomspace(0.15 * pix, 0.9, n_v)  # up to ~84 degrees: wide apertures in shallow scenes
     v_grid = np.log(t_grid)
-    from .render import render
-    blind_seed = _seeds(seed, 0)
+    from .render import render_lenses
+    lenses = [coords.to_lens_np((s, v)) for s in s_grid for v in v_grid]
+    imgs = render_lenses(level.scene, lenses, spp=spp, seed=_seeds(seed, 0), integrator=integrator)
     L = np.empty((n_s, n_v))
     run.stage = "blind"
-    for i, s in enumerate(s_grid):
-        for j, v in enumerate(v_grid):
-            f, a = coords.to_lens_np((s, v))
-            r = level.residual(render(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=blind_seed,
-                                      integrator=integrator))
-            L[i, j] = float(np.sum(r * r) / level.n_used)
-            run.renders += 1
-            run.iteration = i * n_v + j
-            run.log("render", (f, a), L[i, j])
+    for idx, (lens, img) in enumerate(zip(lenses, imgs)):
+        r = level.residual(img)
+        L.flat[idx] = float(np.sum(r * r) / level.n_used)
+        run.renders += 1
+        run.iteration = idx
+        run.log("render", lens, L.flat[idx])
     return [np.array([s_grid[i], v_grid[j]]) for i, j in _grid_candidates(L)]
 
 

@@ -205,6 +205,89 @@ def render(scene, *, focus_dist=None, defocus_angle=None, spp=None, seed=0, inte
     return out
 
 
+#: Most samples (pixels x spp) of one mosaic launch in :func:`render_lenses`; more lenses go in several.
+MOSAIC_LANES = 1 << 26
+
+
+def _mosaic_layout(n: int) -> tuple[int, int]:
+    """Tiles (across, down) for n images: the fewest unused tiles, then the squarest."""
+    return min(((nx, -(-n // nx)) for nx in range(1, n + 1)),
+               key=lambda t: (t[0] * t[1] - n, abs(t[0] - t[1])))
+
+
+def _mosaic_film(film):
+    """A film dict for a mosaic of ``film``'s images, or None where a mosaic cannot stand for it.
+
+    A mosaic's tiles are the film's images only for an ``hdrfilm`` with a box pixel
+    filter (a wider filter would splat samples across tile borders) and no crop
+    window or sample border.
+    """
+    if film.class_name() != "HDRFilm" or film.rfilter().radius() > 0.5 + 1e-6:
+        return None
+    text = str(film)
+    if tuple(film.crop_size()) != tuple(film.size()) or "sample_border = 0" not in text:
+        return None
+    fmt = [line.split("=")[1].strip(" ,") for line in text.splitlines() if "pixel_format" in line]
+    return {"type": "hdrfilm", "rfilter": {"type": "box"}, **({"pixel_format": fmt[0]} if fmt else {})}
+
+
+def _sampler_seed(sampler):
+    """The seed offset of an ``independent`` sampler (None for another sampler)."""
+    if sampler.class_name() != "IndependentSampler":
+        return None
+    seeds = [line.split("=")[1].strip(" ,") for line in str(sampler).splitlines() if "base_seed" in line]
+    return int(seeds[0]) if seeds else 0
+
+
+def render_lenses(scene, lenses, *, spp=None, seed=0, integrator=None) -> np.ndarray:
+    """Images (n, H, W, C) of the scene at each lens (focus_dist, defocus_angle) of ``lenses``, in one launch.
+
+    The same images as n calls of :func:`render` with ``seed`` (up to float
+    rounding of the film position), at the cost of about one render of their
+    samples: the film becomes a mosaic of the n images (``thinlens.mosaic``),
+    rendered at once, and each tile draws the random numbers of a single render
+    at that seed (common random numbers across the lenses, as n renders with
+    one seed). Scenes a mosaic cannot stand for (a sampler other than
+    ``independent``, a film other than ``hdrfilm``, a pixel filter wider than a
+    box, a crop window; an integrator that is not a ray-sampling one, such as a
+    light tracer) are rendered one lens at a time.
+    """
+    lenses = [(check_focus_dist(f), check_defocus_angle(a)) for f, a in lenses]
+    integ = integrator or scene.integrator()
+    s = sensor_of(scene)
+    spp = _check_spp(spp) or int(s.sampler().sample_count())
+    film, base_seed = _mosaic_film(s.film()), _sampler_seed(s.sampler())
+    if film is None or base_seed is None or not isinstance(integ, mi.SamplingIntegrator) or len(lenses) < 2:
+        return np.stack([render(scene, focus_dist=f, defocus_angle=a, spp=spp, seed=seed, integrator=integ)
+                         for f, a in lenses]) if lenses else np.zeros((0,) + film_size(scene) + (0,), np.float32)
+    h, w = film_size(scene)
+    per_launch = max(1, MOSAIC_LANES // (h * w * spp))
+    out = []
+    for start in range(0, len(lenses), per_launch):
+        part = lenses[start:start + per_launch]
+        nx, ny = _mosaic_layout(len(part))
+        tiles = part + [part[-1]] * (nx * ny - len(part))  # unused tiles repeat the last lens
+        d = scenes.camera_dict(scene, film={**film, "width": w * nx, "height": h * ny},
+                               sampler={"type": "dr_mosaic_independent", "sample_count": spp, "seed": base_seed,
+                                        "tile_width": w, "tile_height": h,
+                                        "film_width": w * nx, "film_height": h * ny})
+        d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny)
+        mosaic = scenes.with_sensor(scene, d)
+        sensor = mosaic.sensors()[0]
+        p = mi.traverse(sensor)
+        p["focus_dist"] = mi.Float(np.array([f for f, _ in tiles], dtype=np.float32))
+        p["defocus_angle"] = mi.Float(np.array([a for _, a in tiles], dtype=np.float32))
+        p.update()
+        with dr.suspend_grad():
+            img = _to_numpy(integ.render(mosaic, sensor, seed=int(seed), spp=spp, develop=True, evaluate=True))
+        del mosaic, sensor, p
+        out.append(img.reshape(ny, h, nx, w, -1).transpose(0, 2, 1, 3, 4).reshape(nx * ny, h, w, -1)[:len(part)])
+    img = np.concatenate(out)
+    if not np.all(np.isfinite(img)):
+        raise FloatingPointError(f"render produced {np.count_nonzero(~np.isfinite(img))} non-finite pixels")
+    return img
+
+
 def forward_tangents(integrator, scene, sensor, variables, *, seed, spp):
     """Render with ``integrator`` and push a unit tangent of each AD variable forward.
 

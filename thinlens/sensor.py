@@ -174,8 +174,10 @@ class DrThinLensSensor(mi.Sensor):
         super().__init__(props)
         film = self.film()
         size = film.size()
-        self._resolution = (int(size[0]), int(size[1]))
-        aspect = size[0] / size[1]
+        self._tiles = self._read_tiles(props, size)
+        # one image's resolution (the whole film, or a tile of a mosaic: thinlens.mosaic)
+        self._resolution = (int(size[0]) // self._tiles[0], int(size[1]) // self._tiles[1])
+        aspect = self._resolution[0] / self._resolution[1]
 
         if "fov" in props and "focal_length" in props:
             raise ValueError("fov and focal_length: give one of them, not both")
@@ -210,9 +212,17 @@ class DrThinLensSensor(mi.Sensor):
     # Derived quantities: computed once, where parameters change
     # ------------------------------------------------------------------
 
-    def parameters_changed(self, keys=[]):
+    def _read_tiles(self, props, size):
+        """Tiles across and down the film: one image (``thinlens.mosaic`` has more)."""
+        return (1, 1)
+
+    def _check_lens(self) -> bool:
+        """Validate focus_dist and defocus_angle; whether the camera is a pinhole."""
         check_focus_dist(_scalar(self.focus_dist))
-        angle = check_defocus_angle(_scalar(self.defocus_angle))
+        return check_defocus_angle(_scalar(self.defocus_angle)) == 0.0
+
+    def parameters_changed(self, keys=[]):
+        pinhole = self._check_lens()
         _check_rigid(_matrix(self.to_world))
         if not keys or "x_fov" in keys or "near_clip" in keys or "far_clip" in keys:
             self._update_projection()
@@ -222,19 +232,22 @@ class DrThinLensSensor(mi.Sensor):
         # Opaque: the lens values are kernel inputs, not literals baked into the kernel, so a new
         # focus_dist/defocus_angle reuses the compiled kernel instead of recompiling (~1-4 s each).
         dr.make_opaque(self.focus_dist, self.defocus_angle, self.defocus_radius)
-        self.is_pinhole = angle == 0.0
+        self.is_pinhole = pinhole
         # A pinhole draws no lens sample, exactly as Mitsuba's ``perspective``.
         self.m_needs_sample_3 = not self.is_pinhole
         self._disk = _aperture.unit_disk(self.aperture)
         super().parameters_changed(keys)
 
-    def _update_projection(self):
+    def _projection_window(self):
+        """(size, crop size, crop offset) of the image the projection maps to [0, 1]^2: the film's."""
         film = self.film()
+        return film.size(), film.crop_size(), film.crop_offset()
+
+    def _update_projection(self):
         x_fov = _scalar(self.x_fov)
         if not (0.0 < x_fov < 180.0):
             raise ValueError(f"x_fov must be in (0, 180) degrees, got {x_fov!r}")
-        camera_to_sample = mi.perspective_projection(
-            film.size(), film.crop_size(), film.crop_offset(), x_fov, self.near_clip, self.far_clip)
+        camera_to_sample = mi.perspective_projection(*self._projection_window(), x_fov, self.near_clip, self.far_clip)
         m = _matrix(camera_to_sample)
         m_inv = np.linalg.inv(m)
         self._camera_to_sample = mi.ProjectiveTransform4f(np.ascontiguousarray(m, dtype=np.float32))
@@ -265,20 +278,25 @@ class DrThinLensSensor(mi.Sensor):
     # The lesson's geometry
     # ------------------------------------------------------------------
 
-    def defocus_disk_sample(self, aperture_sample) -> mi.Point3f:
-        """A point of the defocus disk (camera space, z = 0) for a 2D sample."""
+    def lens_at(self, position_sample):
+        """(image position in [0, 1]^2, focus_dist, defocus_radius) of a film sample: one lens for the whole film."""
+        return position_sample, self.focus_dist, self.defocus_radius
+
+    def defocus_disk_sample(self, aperture_sample, radius=None) -> mi.Point3f:
+        """A point of the defocus disk (camera space, z = 0) for a 2D sample (``radius``: the sensor's)."""
         if self.is_pinhole:
             return mi.Point3f(0.0)
+        radius = self.defocus_radius if radius is None else radius
         u = self._disk(aperture_sample)
-        return mi.Point3f(self.defocus_radius * u.x, self.defocus_radius * u.y, 0.0)
+        return mi.Point3f(radius * u.x, radius * u.y, 0.0)
 
     def near_point(self, position_sample) -> mi.Point3f:
-        """The film position's point on the near plane (camera space)."""
+        """The image position's point on the near plane (camera space)."""
         return self._sample_to_camera @ mi.Point3f(position_sample.x, position_sample.y, 0.0)
 
-    def focus_point(self, near_p) -> mi.Point3f:
-        """The pixel sample's point on the focal plane z = focus_dist."""
-        return near_p * (self.focus_dist / near_p.z)
+    def focus_point(self, near_p, focus_dist=None) -> mi.Point3f:
+        """The pixel sample's point on the focal plane z = focus_dist (``focus_dist``: the sensor's)."""
+        return near_p * ((self.focus_dist if focus_dist is None else focus_dist) / near_p.z)
 
     def _world_ray(self, lens_p, d, time, wavelengths):
         """World-space ray from lens point along camera-space direction d, clipped as Mitsuba."""
@@ -295,16 +313,18 @@ class DrThinLensSensor(mi.Sensor):
 
     def sample_ray(self, time, sample1, sample2, sample3, active=True):
         wavelengths, wav_weight = self.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), sample1, active)
-        lens_p = self.defocus_disk_sample(sample3)
-        focus_p = self.focus_point(self.near_point(sample2))
+        position, focus_dist, radius = self.lens_at(sample2)
+        lens_p = self.defocus_disk_sample(sample3, radius)
+        focus_p = self.focus_point(self.near_point(position), focus_dist)
         d = dr.normalize(mi.Vector3f(focus_p - lens_p))
         return self._world_ray(lens_p, d, time, wavelengths), wav_weight
 
     def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
         wavelengths, wav_weight = self.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), sample1, active)
-        lens_p = self.defocus_disk_sample(sample3)
-        near_p = self.near_point(sample2)
-        scale = self.focus_dist / near_p.z
+        position, focus_dist, radius = self.lens_at(sample2)
+        lens_p = self.defocus_disk_sample(sample3, radius)
+        near_p = self.near_point(position)
+        scale = focus_dist / near_p.z
         focus_p = near_p * scale
         focus_px = (near_p + self._dx) * scale
         focus_py = (near_p + self._dy) * scale
@@ -372,7 +392,7 @@ class DrThinLensSensor(mi.Sensor):
         return ds, mi.Spectrum(dr.select(valid, weight, 0.0))
 
     def bbox(self):
-        r = _scalar(self.defocus_radius)
+        r = float(np.max(np.asarray(dr.detach(self.defocus_radius))))  # the widest lens (of a mosaic's tiles)
         m = _matrix(self.to_world)
         c, ex, ey = m[:3, 3], m[:3, 0], m[:3, 1]
         half = r * (np.abs(ex) + np.abs(ey))
