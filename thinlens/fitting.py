@@ -35,13 +35,14 @@ The data's way through :func:`fit`:
    with a warning when the runner-up is within noise: the stages' last
    evaluations, at seeds they share, decide when they are clear, fresh
    renders otherwise), then at the final spp with fresh seeds. The
-   first ends when a step moves both parameters by less than half their
-   Monte Carlo standard errors (:func:`_noise_covariance`: far from the root
-   the sandwich's also carry the misfit): the statistical precision, not a
-   float tolerance, decides when to stop. The final stage starts within a
-   few standard errors of its root and ends at its first Newton step
-   shorter than ONE_STEP standard errors: the point that step reaches is
-   the result (the one-step estimator), not evaluated again.
+   first ends at its first step that moves both parameters by less than
+   REFINE_STEP of their Monte Carlo standard errors (:func:`_noise_covariance`:
+   far from the root the sandwich's also carry the misfit), taking the point
+   that step reaches: the statistical precision, not a float tolerance,
+   decides when to stop. The final stage starts within a few standard errors
+   of its root and ends at its first Newton step shorter than ONE_STEP
+   standard errors: the point that step reaches is the result (the one-step
+   estimator), not evaluated again.
 7. **Exposure.** With ``exposure="fit"`` (the default) every comparison of
    render and target first scales the render by one gain per channel
    (:func:`gains`: the ratio of sums for one render, least squares with a
@@ -747,10 +748,15 @@ def _coarse_settled(run: _Run, ends, xtol=COARSE_XTOL, near=COARSE_NEAR, flat=CO
     return settled
 
 
-#: The refinement at spp/4 ends when a step moves both parameters by less than REFINE_FRAC of
-#: their standard errors there (about 3 of the final stage's): the final stage's one-step
-#: estimator (below) takes it from there.
-REFINE_FRAC = 0.5
+#: The refinement at spp/4 ends at its first Newton step that moves both parameters by less than
+#: REFINE_STEP of their standard errors there (about twice the final stage's), taking the point
+#: that step reaches (the one-step estimator, as the final stage: see ONE_STEP), or when a step
+#: moves them by less than REFINE_FRAC; the final stage takes it from there. Measured by
+#: ``scripts/refine_step.py`` (6 blind fits per example): REFINE_STEP 4 against 0 (the REFINE_FRAC
+#: test alone) saves one evaluation per candidate (box_wall 7.5 -> 6.0 per fit, spheres 6.2 -> 4.0,
+#: tilted_plane 3.8 -> 2.8) with no more final evaluations and the same errors in standard errors;
+#: 8 made the final stage need a second evaluation more often on the spheres.
+REFINE_FRAC, REFINE_STEP = 0.5, 4.0
 
 #: The final stage ends at its first Newton step that moves both parameters by less than
 #: ONE_STEP standard errors; the point it reaches is the result (the one-step estimator, see
@@ -1204,7 +1210,8 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         spp_b = max(8, spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
         zs, floor, scored = [], None, []
         for ci, z in enumerate(candidates):
-            zr, ok_b, _ = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=REFINE_FRAC, floor=floor, ends=zs)
+            zr, ok_b, _ = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=REFINE_FRAC, one_step=REFINE_STEP,
+                                        floor=floor, ends=zs)
             if zr is None:
                 continue
             zs.append(zr)
@@ -1215,7 +1222,9 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
         if len(zs) > 1:
             # Ranked first by the corrected loss of each stage's last evaluation: the stages share
             # their seeds, so these are common-random-number losses already paid for, each a step of
-            # less than REFINE_FRAC noise standard errors from its stage's end. Where that does not
+            # less than REFINE_STEP noise standard errors from its stage's end (k standard errors off
+            # the root raise the loss by about k^2 / sqrt(pixels) of its own standard error: 0.04 at
+            # k = 4 and 256x192x3 values). Where that does not
             # separate them by AMBIGUOUS standard errors (and where a stage did not converge, or for
             # the other solvers), two fresh renders at each end at twice the spp decide (_rank): at
             # the refinement's own spp a Gaussian-filtered box_wall target picked the worse of two
