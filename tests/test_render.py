@@ -130,10 +130,12 @@ def test_scalar_variant_renders_forward(tmp_path):
     code = ("import mitsuba as mi; mi.set_variant('scalar_rgb'); import thinlens as tl;"
             "from thinlens.scenes import example_path;"
             "s = tl.load_scene(example_path('spheres'), width=12, height=8, spp=2, focus_dist=6.0, defocus_angle=3.0);"
-            "img = tl.render(s); print(img.shape, float(img.mean()) > 0)")
+            "img = tl.render(s); print(img.shape, float(img.mean()) > 0);"
+            "imgs = tl.render_lenses(s, [(6.0, 3.0), (4.0, 1.0)]); print(imgs.shape, bool((imgs[0] == img).all()))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "(8, 12, 3) True" in r.stdout
+    assert "(2, 8, 12, 3) True" in r.stdout  # one lens at a time there: render() itself
 
 
 @pytest.mark.parametrize("rfilter", ["box", "gaussian"])

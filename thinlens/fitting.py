@@ -762,7 +762,7 @@ REFINE_FRAC, REFINE_STEP = 0.5, 4.0
 #: ONE_STEP standard errors; the point it reaches is the result (the one-step estimator, see
 #: _within_noise). Measured by ``scripts/one_step.py`` (30 blind fits, three examples, five
 #: lenses): the first step was under 8 in 27, the second in the other 3; the one-step and the
-#: iterated results differ by 0.14 standard errors (median), at most 1.14, about what the
+#: iterated results differ by 0.12 standard errors (median), at most 1.31, about what the
 #: iterates themselves circle over on the spheres (edges make the fixed-seed render piecewise
 #: constant).
 ONE_STEP = 8.0

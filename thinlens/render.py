@@ -167,6 +167,15 @@ def get_lens(scene) -> tuple[float, float]:
 def set_lens(scene, *, focus_dist=None, defocus_angle=None) -> "_sensor.DrThinLensSensor":
     """Set the lens parameters of the scene's dr_thinlens sensor (validated)."""
     s = sensor_of(scene)
+    if not dr.is_jit_v(mi.Float):
+        # scalar variants: the lens values are Python floats, which mi.traverse cannot assign
+        changed = [k for k, v in (("focus_dist", focus_dist), ("defocus_angle", defocus_angle)) if v is not None]
+        if focus_dist is not None:
+            s.focus_dist = check_focus_dist(focus_dist)
+        if defocus_angle is not None:
+            s.defocus_angle = check_defocus_angle(defocus_angle)
+        s.parameters_changed(changed)
+        return s
     p = mi.traverse(s)
     if focus_dist is not None:
         p["focus_dist"] = mi.Float(check_focus_dist(focus_dist))
@@ -257,7 +266,8 @@ def render_lenses(scene, lenses, *, spp=None, seed=0, integrator=None) -> np.nda
     s = sensor_of(scene)
     spp = _check_spp(spp) or int(s.sampler().sample_count())
     film, base_seed = _mosaic_film(s.film()), _sampler_seed(s.sampler())
-    if film is None or base_seed is None or not isinstance(integ, mi.SamplingIntegrator) or len(lenses) < 2:
+    if (film is None or base_seed is None or not isinstance(integ, mi.SamplingIntegrator) or len(lenses) < 2
+            or not dr.is_jit_v(mi.Float)):  # a scalar variant renders one sample at a time anyway
         return np.stack([render(scene, focus_dist=f, defocus_angle=a, spp=spp, seed=seed, integrator=integ)
                          for f, a in lenses]) if lenses else np.zeros((0,) + film_size(scene) + (0,), np.float32)
     h, w = film_size(scene)
