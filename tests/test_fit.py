@@ -87,6 +87,27 @@ def test_unknown_solver_is_refused(small):
         tl.fit(small, np.random.default_rng(0).random((24, 32, 3)), solver="adam", progress=False)
 
 
+def test_a_target_with_other_channels_than_the_film_is_refused(small):
+    with pytest.raises(ValueError, match="target: 8 channels, where the film renders 3"):
+        tl.fit(small, np.random.default_rng(0).random((24, 32, 8)), progress=False)
+
+
+def test_an_rgba_film_fits_as_its_rgb_film(small):
+    """An RGBA film (and its RGBA target) gives the fit of the RGB film on the colour channels, bit for bit.
+
+    It used to fail inside numpy: the one-trace Jacobian and its edge term are RGB, the film's renders RGBA.
+    """
+    from thinlens.scenes import camera_dict, with_sensor
+    rgba = with_sensor(small, camera_dict(small, film={"type": "hdrfilm", "width": 32, "height": 24,
+                                                       "pixel_format": "rgba", "rfilter": {"type": "box"}}))
+    target = builtin_target(rgba, 4.0, 3.0, spp=256)
+    assert target.shape == (24, 32, 4)
+    a = tl.fit(rgba, target, init=(4.2, 2.8), spp=8, progress=False, max_steps=5)
+    b = tl.fit(small, target[..., :3], init=(4.2, 2.8), spp=8, progress=False, max_steps=5)
+    assert (a.focus_dist, a.defocus_angle, a.focus_dist_stderr) == (b.focus_dist, b.defocus_angle, b.focus_dist_stderr)
+    assert math.isfinite(a.focus_dist_stderr)
+
+
 def test_nan_pixels_are_masked_with_a_warning(small):
     target = builtin_target(small, 4.0, 3.0, spp=256)
     target[3:6, 4:9] = np.nan

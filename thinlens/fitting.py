@@ -302,12 +302,14 @@ def _downsample(img: np.ndarray, k: int) -> np.ndarray:
 
 
 def _level(scene, target, weight, k: int, spp: int, integrator, fit_gain: bool = True) -> Level:
+    from .render import pixel_format, sensor_of
     from .scenes import camera_dict, with_sensor
     if k == 1:
         return Level(scene, target, weight, 1, fit_gain)
     h, w = target.shape[0] // k, target.shape[1] // k
-    small = with_sensor(scene, camera_dict(scene, film={"type": "hdrfilm", "width": w, "height": h,
-                                                        "rfilter": {"type": "box"}},
+    film = {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"},
+            **pixel_format(sensor_of(scene).film())}  # the target's channels (an alpha channel too)
+    small = with_sensor(scene, camera_dict(scene, film=film,
                                            sampler={"type": "independent", "sample_count": spp}))
     wt = _downsample(weight, k)
     tg = np.where(wt > 0, _downsample(target * weight, k) / np.maximum(wt, 1e-12), 0.0)
@@ -854,8 +856,32 @@ def _hopeless(this, floor) -> bool:
     return optimistic - best > DROP_SE * math.sqrt(var + best_var) and optimistic > DROP_RATIO * max(best, 0.0)
 
 
+def _rgb_scene(scene, target):
+    """The scene and target with an RGB film where the scene's film stores RGBA (the target's alpha dropped too).
+
+    The fit compares colour: the lens Jacobian's one-trace path and its edge term
+    are RGB, and alpha carries no blur that the colour does not. Shapes, emitters,
+    pose, sampler and pixel filter are the scene's; other pixel formats are refused.
+    """
+    from .render import pixel_format, sensor_of
+    from .scenes import camera_dict, with_sensor
+    film = sensor_of(scene).film()
+    fmt = pixel_format(film).get("pixel_format", "rgb")
+    if fmt == "rgb" or film.class_name() != "HDRFilm":
+        return scene, target
+    if fmt != "rgba":
+        raise ValueError(f"film: pixel_format {fmt!r}: fit() works on colour films (rgb or rgba)")
+    (w, h), (cw, ch), (ox, oy) = film.size(), film.crop_size(), film.crop_offset()
+    d = {"type": "hdrfilm", "width": int(w), "height": int(h), "rfilter": film.rfilter(), "pixel_format": "rgb",
+         "sample_border": "sample_border = 1" in str(film)}
+    if (cw, ch) != (w, h):
+        d.update(crop_offset_x=int(ox), crop_offset_y=int(oy), crop_width=int(cw), crop_height=int(ch))
+    t = np.asarray(target)
+    return with_sensor(scene, camera_dict(scene, film=d)), (t[..., :3] if t.ndim == 3 and t.shape[-1] == 4 else t)
+
+
 def _check_target(scene, target, mask, warnings):
-    from .render import film_size
+    from .render import film_size, sensor_of
     t = np.asarray(target, dtype=np.float64)
     if t.ndim == 2:
         t = t[..., None]
@@ -863,6 +889,9 @@ def _check_target(scene, target, mask, warnings):
     if t.ndim != 3 or t.shape[:2] != (h, w):
         raise ValueError(f"target: size {t.shape[1] if t.ndim > 1 else '?'}x{t.shape[0]} (WxH) does not match "
                          f"the film's {w}x{h}")
+    channels = int(sensor_of(scene).film().base_channels_count())
+    if t.shape[-1] not in (1, channels):
+        raise ValueError(f"target: {t.shape[-1]} channels, where the film renders {channels} (or give one channel)")
     weight = np.ones((h, w, 1))
     if mask is not None:
         m = np.asarray(mask)
@@ -1162,6 +1191,7 @@ def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mas
     sensor_of(scene)
     warnings: list[str] = []
     init = _check_init(init)
+    scene, target = _rgb_scene(scene, target)
     target, weight = _check_target(scene, target, mask, warnings)
     if spp is None:
         spp = max(64, int(sensor_of(scene).sampler().sample_count()))

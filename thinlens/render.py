@@ -233,11 +233,15 @@ def _mosaic_film(film):
     """
     if film.class_name() != "HDRFilm" or film.rfilter().radius() > 0.5 + 1e-6:
         return None
-    text = str(film)
-    if tuple(film.crop_size()) != tuple(film.size()) or "sample_border = 0" not in text:
+    if tuple(film.crop_size()) != tuple(film.size()) or "sample_border = 0" not in str(film):
         return None
-    fmt = [line.split("=")[1].strip(" ,") for line in text.splitlines() if "pixel_format" in line]
-    return {"type": "hdrfilm", "rfilter": {"type": "box"}, **({"pixel_format": fmt[0]} if fmt else {})}
+    return {"type": "hdrfilm", "rfilter": {"type": "box"}, **pixel_format(film)}
+
+
+def pixel_format(film) -> dict:
+    """``{"pixel_format": ...}`` of an ``hdrfilm`` (its channels: rgb, rgba, luminance, ...), or {} for another film."""
+    fmt = [line.split("=")[1].strip(" ,") for line in str(film).splitlines() if "pixel_format" in line]
+    return {"pixel_format": fmt[0]} if film.class_name() == "HDRFilm" and fmt else {}
 
 
 def _sampler_seed(sampler):
