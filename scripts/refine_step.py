@@ -19,6 +19,7 @@ import argparse
 import statistics
 import sys
 import time
+from pathlib import Path
 
 
 def main(argv=None):
@@ -35,7 +36,7 @@ def main(argv=None):
     import thinlens as tl
     import thinlens.fitting as fitting
     from thinlens.scenes import builtin_twin, example_path
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    sys.path.insert(0, str(Path(__file__).parent))
     from bench_fit import TRUTHS
 
     chosen = fitting.REFINE_STEP
@@ -65,8 +66,7 @@ def main(argv=None):
                 err = max(abs(r.focus_dist - truth[0]) / r.focus_dist_stderr,
                           abs(r.defocus_angle - truth[1]) / r.defocus_angle_stderr)
                 rows.append((n_ref, n_fin, r.wall_time_s / t_unit, err))
-            ref, fin, _, err = zip(*rows)
-            re = [x[2] for x in rows]
+            ref, fin, re, err = zip(*rows)
             mark = " (used)" if step == chosen else ""
             print(f"| {name} | {step:g}{mark} | {statistics.mean(ref):.1f} ({min(ref)}-{max(ref)}) | "
                   f"{statistics.mean(fin):.2f} ({min(fin)}-{max(fin)}) | {statistics.median(re):.1f} "

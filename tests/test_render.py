@@ -170,20 +170,23 @@ LENSES = [(2.5, 1.0), (4.0, 3.0), (6.0, 0.5), (3.0, 6.0), (9.0, 2.0)]
 def test_render_lenses_are_the_renders_at_the_same_seed(example, name, integrator):
     """The mosaic's tiles are render() at each lens with the same seed, up to float rounding of the film position.
 
-    Measured: at most 5.8e-5 apart (15 lenses, three examples, 64x48 at 8 spp), where
-    two seeds differ by 0.004-0.013 RMSE; the bound is 3x the former, and the renders
-    at another seed must differ by over 20x it.
+    The rounding moves a sample by ~1e-7 of the image; where that carries it across a
+    silhouette one sample of spp changes. ``python scripts/bench_lenses.py`` (96 lenses,
+    three examples, 64x48 at 8 spp, direct and path): RMSE(tiles - renders) at most 1/500
+    of the RMSE between two seeds, and at most 4.2e-4 of the values off by more than 1e-4.
+    Bounds: 1/100 and 2e-3 (about 5x those). Another seed must be off everywhere.
     """
     from thinlens.render import render_lenses
     s = example(name, spp=8)
     integ = None if integrator is None else mi.load_dict(integrator)
     tiles = render_lenses(s, LENSES, spp=8, seed=3, integrator=integ)
     assert tiles.shape == (len(LENSES), H, W, 3)
-    for (f, a), tile in zip(LENSES, tiles):
-        ref = tl.render(s, focus_dist=f, defocus_angle=a, spp=8, seed=3, integrator=integ)
-        other = tl.render(s, focus_dist=f, defocus_angle=a, spp=8, seed=4, integrator=integ)
-        assert np.abs(tile - ref).max() <= 2e-4
-        assert np.abs(other - ref).max() > 20 * 2e-4
+    ref = np.stack([tl.render(s, focus_dist=f, defocus_angle=a, spp=8, seed=3, integrator=integ) for f, a in LENSES])
+    other = np.stack([tl.render(s, focus_dist=f, defocus_angle=a, spp=8, seed=4, integrator=integ) for f, a in LENSES])
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x, dtype=np.float64))))  # noqa: E731
+    assert rms(tiles - ref) <= rms(other - ref) / 100
+    assert np.mean(np.abs(tiles - ref) > 1e-4) <= 2e-3
+    assert np.mean(np.abs(other - ref) > 1e-4) > 0.5
 
 
 def test_render_lenses_falls_back_where_a_mosaic_cannot_stand_for_the_film(example):

@@ -7,7 +7,7 @@ Read the data's way through the package in this order:
 ``sensor``    the ``dr_thinlens`` Mitsuba sensor
 ``mosaic``    many lenses in one launch (a mosaic sensor and its sampler)
 ``scenes``    bundled examples and their textures
-``render``    load_scene, render, jacobian
+``render``    load_scene, render, render_lenses, jacobian
 ``imageio``   EXR/PNG I/O with metadata
 ``bridge``    JAX functions over Dr.Jit renders (imports JAX)
 ``fitting``   fit(): recovering focus_dist and defocus_angle (imports JAX)

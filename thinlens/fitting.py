@@ -302,14 +302,12 @@ def _downsample(img: np.ndarray, k: int) -> np.ndarray:
 
 
 def _level(scene, target, weight, k: int, spp: int, integrator, fit_gain: bool = True) -> Level:
-    from .render import pixel_format, sensor_of
     from .scenes import camera_dict, with_sensor
     if k == 1:
         return Level(scene, target, weight, 1, fit_gain)
     h, w = target.shape[0] // k, target.shape[1] // k
-    film = {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"},
-            **pixel_format(sensor_of(scene).film())}  # the target's channels (an alpha channel too)
-    small = with_sensor(scene, camera_dict(scene, film=film,
+    small = with_sensor(scene, camera_dict(scene, film={"type": "hdrfilm", "width": w, "height": h,
+                                                        "rfilter": {"type": "box"}},
                                            sampler={"type": "independent", "sample_count": spp}))
     wt = _downsample(weight, k)
     tg = np.where(wt > 0, _downsample(target * weight, k) / np.maximum(wt, 1e-12), 0.0)
@@ -866,8 +864,8 @@ def _rgb_scene(scene, target):
     from .render import pixel_format, sensor_of
     from .scenes import camera_dict, with_sensor
     film = sensor_of(scene).film()
-    fmt = pixel_format(film).get("pixel_format", "rgb")
-    if fmt == "rgb" or film.class_name() != "HDRFilm":
+    fmt = pixel_format(film).get("pixel_format", "rgb")  # {} for another film than hdrfilm: left as it is
+    if fmt == "rgb":
         return scene, target
     if fmt != "rgba":
         raise ValueError(f"film: pixel_format {fmt!r}: fit() works on colour films (rgb or rgba)")
@@ -1482,7 +1480,7 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=GR
     (:func:`thinlens.render.render_lenses`: the renders are small, and launched
     one by one their fixed overhead cost several renders at the final settings).
     """
-    from .render import film_size, sensor_of
+    from .render import film_size, render_lenses, sensor_of
     z_lo, z_hi = depth_range
     s_grid = np.linspace(coords.z_ref / (30 * z_hi), coords.z_ref / (0.5 * z_lo), n_s)
     h, w = film_size(level.scene)
@@ -1490,7 +1488,6 @@ def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=GR
     pix = 2 * math.tan(math.radians(x_fov) / 2) / (w * level.factor)  # full-resolution pixel
     t_grid = np.geomspace(0.15 * pix, 0.9, n_v)  # up to ~84 degrees: wide apertures in shallow scenes
     v_grid = np.log(t_grid)
-    from .render import render_lenses
     lenses = [coords.to_lens_np((s, v)) for s in s_grid for v in v_grid]
     imgs = render_lenses(level.scene, lenses, spp=spp, seed=_seeds(seed, 0), integrator=integrator)
     L = np.empty((n_s, n_v))
