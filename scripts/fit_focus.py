@@ -1,16 +1,20 @@
 #!/usr/bin/env python3
 """Recover focus_dist and defocus_angle of a scene's camera from a target image.
 
-    python scripts/fit_focus.py SCENE TARGET [--init F,A] [--spp N] [--solver S]
-                                [--json OUT.json] [--plot OUT.png] [--seed S] [--no-edges]
+    python scripts/fit_focus.py SCENE TARGET [--init F,A] [--spp N] [--precision P] [--max-spp N]
+                                [--solver S] [--json OUT.json] [--plot OUT.png] [--seed S] [--no-edges]
 
 SCENE: Mitsuba XML whose first sensor is perspective, thinlens or dr_thinlens
 (geometry, materials, lights, pose and fov known; its lens values are ignored).
 TARGET: the image (EXR linear; PNG/JPEG decoded from sRGB) at the film's size.
-Prints estimates ± stderr, whether it converged, renders and seconds; the JSON
-holds the FitResult fields; the plot shows loss against iteration and time,
-the parameter path, and target | fit | residual. Bad input: one line, exit 2,
-nothing written.
+Prints estimates ± stderr, the status, renders and seconds; the JSON holds
+the FitResult fields (``status`` among them); the plot shows loss against
+iteration and time, the parameter path, and target | fit | residual.
+
+Exit codes: 0 converged; 1 failed (the fit did not converge, or the renderer
+failed: one line on stderr naming the call and the lens); 3 undetermined (the
+image does not determine a parameter, e.g. a near-pinhole target: a right
+answer, not a failure); 2 bad input (one line, nothing written).
 """
 import argparse
 import sys
@@ -23,6 +27,10 @@ def main(argv=None):
     ap.add_argument("target")
     ap.add_argument("--init", default=None, help="F,A: start at focus_dist F, defocus_angle A (default: blind search)")
     ap.add_argument("--spp", type=int, default=None, help="samples per pixel of the final stage")
+    ap.add_argument("--precision", type=float, default=None,
+                    help="relative stderr wanted on both parameters (default 0.005); 0: one final stage")
+    ap.add_argument("--max-spp", type=int, default=None,
+                    help="most samples per pixel the final stage may raise to for the precision (default 16x spp)")
     ap.add_argument("--solver", default="levenberg-marquardt",
                     help="levenberg-marquardt, gauss-newton, bfgs or nelder-mead")
     ap.add_argument("--seed", type=int, default=0)
@@ -51,18 +59,43 @@ def main(argv=None):
     _check_init(init)
     if args.spp is not None and args.spp < 2:
         raise UsageError(f"--spp must be >= 2, got {args.spp}")
+    if args.precision is not None and not (0 <= args.precision < 1):
+        raise UsageError(f"--precision must be in [0, 1) (a relative stderr), got {args.precision}")
+    if args.max_spp is not None and args.max_spp < (args.spp or 2):
+        raise UsageError(f"--max-spp must be >= --spp, got {args.max_spp}")
     target = tl.read_image(args.target)
     scene = tl.load_scene(args.scene, **parse_defines(args.defines))
     kw = {} if not args.no_edges else {"edges": False}
-    result = tl.fit(scene, target, init=init, spp=args.spp, solver=args.solver, seed=args.seed,
-                    exposure=args.exposure, progress=not args.quiet, **kw)
+    from thinlens.render import RenderError
+    try:
+        result = tl.fit(scene, target, init=init, spp=args.spp, precision=args.precision, max_spp=args.max_spp,
+                        solver=args.solver, seed=args.seed, exposure=args.exposure, progress=not args.quiet, **kw)
+    except RenderError as e:
+        print(f"error: the fit failed: {e}", file=sys.stderr)
+        if args.json:
+            _write_json(args.json, {"status": "failed", "error": str(e)})
+        return EXIT["failed"]
     print(result.summary())
     if args.json:
         result.to_json(args.json)
     if args.plot:
         from thinlens.plots import plot_fit
         plot_fit(scene, target, result, args.plot, exposure=args.exposure)
-    return 0 if result.converged else 1
+    return EXIT[result.status]
+
+
+#: Exit code per FitResult.status (2 is bad input, from thinlens.cli.run).
+EXIT = {"converged": 0, "failed": 1, "undetermined": 3}
+
+
+def _write_json(path, d):
+    import json
+    import os
+    import tempfile
+    fd, tmp = tempfile.mkstemp(prefix=Path(path).name + ".", suffix=".part", dir=Path(path).parent)
+    with os.fdopen(fd, "w") as fh:
+        json.dump(d, fh, indent=1)
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

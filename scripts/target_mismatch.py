@@ -47,7 +47,7 @@ def main(argv=None):
     import numpy as np
 
     import thinlens as tl
-    from thinlens.fitting import BLUR_Z, reported_blur_z, reported_gains
+    from thinlens.fitting import BLUR_Z
     from thinlens.scenes import builtin_twin, camera_dict, example_path, with_sensor
 
     print("| scene (truth) | stderr ratio, gain fitted / fixed: focus_dist | defocus_angle |")
@@ -82,13 +82,13 @@ def main(argv=None):
                 ef, ea = r.focus_dist / truth[0] - 1, r.defocus_angle / truth[1] - 1
                 zf = (r.focus_dist - truth[0]) / r.focus_dist_stderr
                 za = (r.defocus_angle - truth[1]) / r.defocus_angle_stderr
-                g_r = reported_gains(r)
+                g_r = (None if r.gains is None else np.array(r.gains))
                 reported = "-" if g_r is None else "/".join(f"{x:.4f}" for x in g_r)
                 print(f"| {name} ({truth[0]:g}, {truth[1]:g}) | {label} | {exposure} | {100 * ef:+.2f}% ({zf:+.1f}) | "
                       f"{100 * ea:+.2f}% ({za:+.1f}) | {reported} |", flush=True)
 
     def blur_z(r):
-        z = reported_blur_z(r)
+        z = r.blur_z
         return math.nan if z is None else z
 
     print()

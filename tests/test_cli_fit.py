@@ -34,11 +34,13 @@ def test_fit_cli_writes_json_and_plot(target, tmp_path):
     path, _ = target
     out, plot = tmp_path / "r.json", tmp_path / "r.png"
     r = run(SCENE, path, *SMALL, "--init", "4.3,2.7", "--spp", 8, "--json", out, "--plot", plot, "--quiet")
-    assert r.returncode in (0, 1), r.stderr  # 1 = did not converge (reported, not an error)
+    assert r.returncode in (0, 1, 3), r.stderr  # 1 failed, 3 undetermined: reported, not errors
     assert "focus_dist" in r.stdout and "±" in r.stdout and "renders" in r.stdout
     d = json.loads(out.read_text())
-    assert list(d) == ["focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "converged",
-                       "message", "warnings", "history", "renders", "wall_time_s"]
+    assert d["status"] in ("converged", "undetermined", "failed")
+    assert r.returncode == {"converged": 0, "failed": 1, "undetermined": 3}[d["status"]]
+    assert {"focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "covariance",
+            "precision", "spp", "stages", "history"} <= set(d)
     assert plot.stat().st_size > 10_000
 
 
@@ -99,3 +101,34 @@ def test_unreadable_files(target, tmp_path):
     assert "junk.exr" in bad(tmp_path, junk)
     r = run(tmp_path / "none.xml", target[0], "--quiet")
     assert r.returncode == 2 and "none.xml" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_renderer_error_is_one_line_and_exit_1(target, tmp_path, monkeypatch):
+    """A non-finite Jacobian inside the solver's callback reaches the user as one line naming the lens."""
+    import contextlib
+    import io
+    import sys as _sys
+    from thinlens.cli import run as cli_run
+    render_mod = _sys.modules["thinlens.render"]  # (thinlens.render is also the function)
+    real = render_mod.jacobian
+
+    def broken(scene, **kw):
+        img, jac = real(scene, **kw)
+        if kw.get("spp") and kw["spp"] >= 8:  # the solver's evaluations (the scale's Jacobian is at spp 2)
+            jac[0, 0, 0, 0] = np.nan
+            if not np.all(np.isfinite(jac)):
+                raise render_mod.RenderError(f"jacobian at lens (focus_dist={kw['focus_dist']:.6g}, "
+                                             f"defocus_angle={kw['defocus_angle']:.6g}) produced 1 non-finite "
+                                             "derivatives")
+        return img, jac
+    monkeypatch.setattr(render_mod, "jacobian", broken)
+    out = tmp_path / "r.json"
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = cli_run(_script().main, [SCENE, str(target[0]), *SMALL, "--init", "4.3,2.7", "--spp", "8",
+                                      "--json", str(out), "--quiet"])
+    text = err.getvalue().strip()
+    assert rc == 1, (rc, text)
+    assert len(text.splitlines()) == 1 and "Traceback" not in text and "CpuCallback" not in text, text
+    assert "jacobian at lens (focus_dist=" in text and "non-finite" in text, text
+    assert json.loads(out.read_text())["status"] == "failed"

@@ -122,13 +122,17 @@ def test_result_fields_and_history(small, tmp_path):
     r = tl.fit(small, target, init=(4.2, 2.8), spp=8, progress=False, max_steps=5)
     r.to_json(tmp_path / "r.json")
     d = json.loads((tmp_path / "r.json").read_text())
-    assert list(d) == ["focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "converged",
-                       "message", "warnings", "history", "renders", "wall_time_s"]
+    assert list(d) == ["focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "status",
+                       "message", "warnings", "covariance", "gains", "blur_z", "corner_z", "precision",
+                       "precision_met", "spp", "stages", "history", "renders", "wall_time_s"]
+    assert d["status"] in ("converged", "undetermined", "failed") and (d["status"] == "converged") == r.converged
+    assert np.allclose(np.sqrt(np.diag(d["covariance"])), [r.focus_dist_stderr, r.defocus_angle_stderr])
+    assert sum(st["renders"] for st in d["stages"]) == d["history"][-1]["renders"]
     assert d["renders"] == r.renders > 0 and d["history"][-1]["renders"] <= r.renders
     assert {"stage", "iteration", "kind", "params", "loss", "renders", "wall_time"} <= set(d["history"][0])
     stepped = [h for h in d["history"] if "estimate" in h]  # evaluations made by solver steps carry the estimate
     assert stepped and all(len(h["estimate"]) == 2 and all(map(math.isfinite, h["estimate"])) for h in stepped)
-    assert not any("estimate" in h for h in d["history"] if h["stage"] == "blind")
+    assert not any("estimate" in h for h in d["history"] if h["stage"] in ("search", "corner"))
 
 
 @pytest.mark.slow
@@ -167,29 +171,6 @@ def test_a_candidate_that_cannot_reach_the_best_loss_is_dropped():
     # a perfect fit (loss ~ 0): the noise test decides
     assert _hopeless((5e-5, 1e-14, 0.0), (-1e-7, 1e-14, 0.0))
     assert not _hopeless(None, best) and not _hopeless((1.0, 0.0, 0.0), None)
-
-
-def test_coarse_stage_settles_on_a_flat_loss_or_near_an_earlier_end():
-    from thinlens.fitting import COARSE_FLAT, COARSE_NEAR, COARSE_XTOL, _coarse_settled, _Run
-    run = _Run(progress=False)
-    settled = _coarse_settled(run, ends=[np.array([1.0, -3.0])])
-    far, step = np.array([2.0, -2.0]), np.array([0.1, 0.1])
-    run.log("jacobian", (1.0, 1.0), 1.0)
-    assert not settled(far, far + step)                                      # one loss: no trend yet
-    run.log("jacobian", (1.0, 1.0), 0.9)
-    assert not settled(far, far + step)                                      # 10% lower: still descending
-    run.log("jacobian", (1.0, 1.0), 0.9 * (1 - COARSE_FLAT / 2))
-    assert settled(far, far + step)                                          # flat: walking along the valley
-    run2 = _Run(progress=False)
-    settled2 = _coarse_settled(run2, ends=[np.array([1.0, -3.0])])
-    assert settled2(far, far + COARSE_XTOL / 2)                              # a tiny step
-    assert settled2(far, np.array([1.0 + COARSE_NEAR / 2, -3.0]))            # next to an earlier end
-    assert not settled2(far, np.array([1.0 + 2 * COARSE_NEAR, -3.0]))
-    run3 = _Run(progress=False)
-    settled3 = _coarse_settled(run3, ends=[], flat=None)                     # Nelder-Mead: no loss test
-    for loss in (1.0, 1.0, 1.0):
-        run3.log("pair", (1.0, 1.0), loss)
-    assert not settled3(far, far + step)
 
 
 def test_nelder_mead_stage_ends_when_its_simplex_has_shrunk_not_when_its_best_vertex_rests():
@@ -294,8 +275,7 @@ def test_exposure_is_a_nuisance_parameter_unless_fixed(example):
     kw = dict(init=(3.8, 2.3), spp=32, progress=False)
     ref = tl.fit(scene, target, **kw)
     bright = tl.fit(scene, 1.1 * target, **kw)
-    from thinlens.fitting import reported_gains
-    assert np.allclose(reported_gains(bright), 1.1 * reported_gains(ref), rtol=1e-3), (bright.message, ref.message)
+    assert np.allclose(bright.gains, 1.1 * np.array(ref.gains), rtol=1e-3), (bright.gains, ref.gains)
     assert abs(bright.focus_dist - ref.focus_dist) < 0.1 * ref.focus_dist_stderr
     assert abs(bright.defocus_angle - ref.defocus_angle) < 0.1 * ref.defocus_angle_stderr
     fixed = tl.fit(scene, 1.1 * target, exposure="fixed", **kw)
@@ -355,20 +335,6 @@ def test_a_target_with_a_wider_pixel_filter_is_flagged():
     assert any(w.startswith("blur: the target is blurrier") for w in r.warnings), (r.warnings, r.message)
     ok = tl.fit(scene, builtin_target(scene, 8.0, 2.0, spp=1024, seed=5), init=(8.5, 2.2), spp=64, progress=False)
     assert not any(w.startswith("blur:") for w in ok.warnings), (ok.warnings, ok.message)
-
-
-def test_coarse_level_is_as_fine_as_the_grid_budget_allows():
-    from thinlens.fitting import GRID_SHAPE, _coarse_factor
-    n = GRID_SHAPE[0] * GRID_SHAPE[1]
-    assert _coarse_factor(192, 256, 64, 8) == 4      # the examples: 64 x 48, as before the budget
-    assert _coarse_factor(24, 32, 64, 8) == 1        # small films are not downsampled
-    assert _coarse_factor(120, 160, 64, 8) == 4      # 40 x 30 at the default spp ...
-    assert _coarse_factor(120, 160, 1024, 8) == 1    # ... full resolution where the final spp pays for it
-    for h, w, spp in ((192, 256, 256), (1080, 1920, 16), (120, 160, 256)):
-        k = _coarse_factor(h, w, spp, 8)
-        assert n * 8 <= spp * k * k                   # within the budget ...
-        finer = [j for j in range(1, k) if h % j == 0 and w % j == 0 and w // j > 64]
-        assert all(n * 8 > spp * j * j for j in finer)  # ... and no finer level is
 
 
 def test_noise_covariance_leaves_out_the_misfit_that_the_sandwich_carries():

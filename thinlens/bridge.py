@@ -43,9 +43,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .render import RenderError, _first_line
+
 jax.config.update("jax_enable_x64", True)
 
 _REGISTRY: "weakref.WeakValueDictionary[int, Renderer]" = weakref.WeakValueDictionary()
+_ERRORS: list = []  # the renderer's errors inside callbacks, oldest first (see take_error)
+
+
+def take_error():
+    """The first renderer error raised inside a callback since the last call (a RenderError), or None."""
+    err = _ERRORS[0] if _ERRORS else None
+    _ERRORS.clear()
+    return err
 _HANDLES = itertools.count(1)
 
 
@@ -71,29 +81,30 @@ class Renderer:
         jac_seed = seed if jac_seed is None else jac_seed
         return np.array([self.handle, int(seed), int(jac_seed), int(spp or 0)], dtype=np.int64)
 
-    # Callbacks run on JAX's threads: each renderer call is its own Dr.Jit scope.
+    # Callbacks run on JAX's threads: each renderer call is its own Dr.Jit scope. JAX reports an
+    # exception inside one as its own runtime error with the traceback in the text; the renderer's
+    # error is kept (take_error) so that the caller can raise it as one readable line.
+
+    def _call(self, kind, f, a, fn, **kw):
+        from .backend import new_scope
+        new_scope()
+        try:
+            return fn(self.scene, focus_dist=f, defocus_angle=a, **kw)
+        except Exception as e:
+            _ERRORS.append(RenderError(f"{kind} at lens (focus_dist={f:.6g}, defocus_angle={a:.6g}): "
+                                       f"{type(e).__name__}: {_first_line(e)}"))
+            raise
+        finally:
+            new_scope()
 
     def render(self, f, a, seed, spp):
-        from .backend import new_scope
         from .render import render
-        new_scope()
-        try:
-            return render(self.scene, focus_dist=f, defocus_angle=a, spp=spp or None, seed=seed,
-                          integrator=self.integrator)
-        finally:
-            new_scope()
+        return self._call("render", f, a, render, spp=spp or None, seed=seed, integrator=self.integrator)
 
     def jacobian(self, f, a, seed, spp):
-        from .backend import new_scope
         from .render import jacobian
-        kw = dict(focus_dist=f, defocus_angle=a, spp=spp or None, seed=seed, integrator=self.integrator)
-        if self.edges is not True:
-            kw["edges"] = self.edges
-        new_scope()
-        try:
-            return jacobian(self.scene, **kw)
-        finally:
-            new_scope()
+        kw = {} if self.edges is True else {"edges": self.edges}
+        return self._call("jacobian", f, a, jacobian, spp=spp or None, seed=seed, integrator=self.integrator, **kw)
 
     def notify(self, kind, f, a, imgs, jacs=None):
         if self.counter is not None:

@@ -1,4 +1,4 @@
-"""Shared command-line plumbing: one line and exit code 2 for bad input, never a traceback."""
+"""Shared command-line plumbing: one line and exit code 2 for bad input (1 when the renderer fails), never a traceback."""
 from __future__ import annotations
 
 import sys
@@ -11,8 +11,12 @@ class UsageError(ValueError):
 def run(main, argv=None) -> int:
     """Run ``main(argv)``; bad input of any kind becomes ``error: ...`` on stderr and exit code 2."""
     from .backend import BackendError
+    from .render import RenderError
     try:
         return int(main(argv) or 0)
+    except RenderError as e:  # the renderer failed on valid input: a failed run (exit 1), in one line
+        print(f"error: {str(e).strip().splitlines()[0]}", file=sys.stderr)
+        return 1
     except (ValueError, BackendError, OSError, FloatingPointError) as e:
         msg = str(e).strip().splitlines()
         print(f"error: {msg[0] if msg else type(e).__name__}", file=sys.stderr)

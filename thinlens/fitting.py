@@ -102,29 +102,51 @@ CLUSTER = 8
 class FitResult:
     """The outcome of :func:`fit`, in world units and degrees.
 
-    ``history`` holds one entry per renderer evaluation: ``stage`` (blind,
-    coarse*, refine*, final, polish), ``iteration`` (the solver's iteration in
-    that stage, or the blind grid point), ``kind`` (render, jacobian, or
-    corrected for a noise-corrected grid loss), ``params`` [focus_dist,
-    defocus_angle], ``loss`` (mean squared masked residual there),
-    ``renders`` (renderer calls so far: a primal render or a Jacobian counts
-    one each), ``wall_time`` (seconds since the start) and, for an evaluation
-    made by a solver step, ``estimate`` [focus_dist, defocus_angle]: the
-    solver's estimate after that step (where it would stop now: the point a
-    trust-region step kept, Nelder-Mead's best vertex), which need not be
-    the point evaluated.
+    ``status``: ``converged``; ``undetermined`` (the image does not
+    determine a parameter: a near-pinhole image, a single depth; the warnings
+    say which); ``failed`` (the final stage did not converge).
+    ``covariance``: 2x2 of (focus_dist, defocus_angle); ``gains``: the
+    target / render exposure per channel (None with exposure fixed);
+    ``blur_z``: score test of a depth-independent blur (another pixel filter;
+    None where not run); ``corner_z``: standard errors by which the no-blur
+    image fits worse than the estimate; ``precision``: the goal,
+    ``precision_met``: whether both stderrs are within it, ``spp``: the final
+    stage's samples per pixel; ``stages``: per stage (search, zoom, refine,
+    final, corner, ...) its evaluations, renderer calls and seconds.
+
+    ``history`` holds one entry per renderer evaluation: ``stage``,
+    ``iteration`` (the solver's iteration in that stage, or the search's
+    lens), ``kind`` (render, jacobian, pair, or corrected for a
+    noise-corrected loss), ``params`` [focus_dist, defocus_angle], ``loss``
+    (mean squared masked residual there), ``renders`` (renderer calls so far:
+    a primal render or a Jacobian counts one each; the search's windows of
+    one lens count one per seed), ``wall_time`` (seconds since the start) and,
+    for an evaluation made by a solver step, ``estimate``: the solver's
+    estimate after that step.
     """
 
     focus_dist: float
     defocus_angle: float
     focus_dist_stderr: float
     defocus_angle_stderr: float
-    converged: bool
+    status: str
     message: str
     warnings: list = field(default_factory=list)
+    covariance: list | None = None
+    gains: list | None = None
+    blur_z: float | None = None
+    corner_z: float | None = None
+    precision: float | None = None
+    precision_met: bool = False
+    spp: int = 0
+    stages: list = field(default_factory=list)
     history: list = field(default_factory=list)
     renders: int = 0
     wall_time_s: float = 0.0
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -137,16 +159,24 @@ class FitResult:
         path = Path(path)
         fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent or ".")
         with os.fdopen(fd, "w") as fh:
-            json.dump(self.to_dict(), fh, indent=1)
+            json.dump(self.to_dict(), fh, indent=1, default=_json_default)
         os.replace(tmp, path)
 
     def summary(self) -> str:
         lines = [f"focus_dist    = {self.focus_dist:.6g} ± {self.focus_dist_stderr:.3g}",
                  f"defocus_angle = {self.defocus_angle:.6g} ± {self.defocus_angle_stderr:.3g} deg",
-                 f"converged: {self.converged} ({self.message})",
-                 f"renders: {self.renders}, wall time: {self.wall_time_s:.1f} s"]
+                 f"status: {self.status} ({self.message})",
+                 f"renders: {self.renders}, wall time: {self.wall_time_s:.1f} s, final spp: {self.spp}"]
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
 # --------------------------------------------------------------------------
@@ -296,56 +326,6 @@ class Level:
         return (self.gain(imgs) * imgs - self.target) * self.weight
 
 
-def _downsample(img: np.ndarray, k: int) -> np.ndarray:
-    h, w = img.shape[0] // k, img.shape[1] // k
-    return img[: h * k, : w * k].reshape(h, k, w, k, -1).mean(axis=(1, 3))
-
-
-def _level(scene, target, weight, k: int, spp: int, integrator, fit_gain: bool = True) -> Level:
-    from .scenes import camera_dict, with_sensor
-    if k == 1:
-        return Level(scene, target, weight, 1, fit_gain)
-    h, w = target.shape[0] // k, target.shape[1] // k
-    small = with_sensor(scene, camera_dict(scene, film={"type": "hdrfilm", "width": w, "height": h,
-                                                        "rfilter": {"type": "box"}},
-                                           sampler={"type": "independent", "sample_count": spp}))
-    wt = _downsample(weight, k)
-    tg = np.where(wt > 0, _downsample(target * weight, k) / np.maximum(wt, 1e-12), 0.0)
-    return Level(small, tg, (wt > 0.999).astype(np.float64), k, fit_gain)
-
-
-#: The blind grid's sample budget: its renders together draw at most GRID_BUDGET times the
-#: samples of one render at the final spp (plus the launches' fixed cost). A fixed sample
-#: count spread over fewer, larger pixels has the same noise per coarse pixel, and finer
-#: pixels keep a small blur visible: the finest level within the budget is the best one.
-GRID_BUDGET = 1.0
-#: The blind grid's size: focus rows, aperture columns (see _blind_search).
-GRID_SHAPE = (12, 8)
-
-
-def _coarse_factor(h: int, w: int, spp: int, blind_spp: int, budget: float = GRID_BUDGET, max_width: int = 64) -> int:
-    """Downsampling factor k of the coarse level (a divisor of both sides; films of at least 16 x 8).
-
-    The smallest k at which the film is at most ``max_width`` pixels wide (a launch
-    that small costs its fixed overhead more than its samples) or at which the grid's
-    n = GRID_SHAPE[0] * GRID_SHAPE[1] renders at ``blind_spp`` fit the budget,
-    n * blind_spp / k^2 <= budget * spp; the largest valid k if neither holds. At
-    256 x 192 and 64 spp: k = 4 (64 x 48) both ways. A high final spp -- a noisy
-    integrator, a faint blur -- buys a finer grid: a path-traced floor at 160 x 120
-    and 1024 spp whose blur is 1-2.5 px had its grid at 40 x 30 miss the truth's
-    basin (docs/stability.md); at k = 1 the grid's best point lies beside the truth.
-    """
-    g = math.gcd(h, w)
-    n = GRID_SHAPE[0] * GRID_SHAPE[1]
-    best = 1
-    for k in range(1, g + 1):
-        if g % k == 0 and w // k >= 16 and h // k >= 8:
-            best = k
-            if w // k <= max_width or n * blind_spp <= budget * spp * k * k:
-                break
-    return best
-
-
 # --------------------------------------------------------------------------
 # The fit
 # --------------------------------------------------------------------------
@@ -353,8 +333,9 @@ def _coarse_factor(h: int, w: int, spp: int, blind_spp: int, budget: float = GRI
 class _Run:
     """Book-keeping shared by all stages: renderer calls, history, time, progress, the last evaluation."""
 
-    def __init__(self, progress: bool):
+    def __init__(self, progress: bool, jackknife: bool = True):
         self.t0 = time.perf_counter()
+        self.jackknife = jackknife
         self.renders = 0
         self.history = []
         self.stage = ""
@@ -395,7 +376,7 @@ class _Run:
         if arrays is None:
             return None
         step = np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
-        return _covariance_of_pair(*arrays, step=step)
+        return _covariance_of_pair(*arrays, step=step, jackknife=self.jackknife)
 
     def pair_loss(self, level: Level):
         """The latest pair call's corrected loss, its Monte Carlo variance and Newton decrement (else None).
@@ -707,69 +688,12 @@ def _moved_less_than(xtol, times=2):
     return settled
 
 
-#: Coarse-stage ends (internal units, and the loss): a step under 1% in inverse focus and in
-#: tan(angle/2); an iterate within 5% of an earlier candidate's end; or a step that lowered the
-#: coarse loss by less than 0.2%.
-COARSE_XTOL, COARSE_NEAR, COARSE_FLAT = 1e-2, 5e-2, 2e-3
-#: Most coarse steps for the best start and for each further one. Further starts that are still
-#: walking after 6 steps are on a long slope (towards focus in front of everything, on the
-#: spheres); they go on from where they are, and the full-resolution stage drops them at their
-#: first evaluation when they cannot reach the best loss (_hopeless).
-COARSE_STEPS = (12, 6)
-
-
-def _coarse_settled(run: _Run, ends, xtol=COARSE_XTOL, near=COARSE_NEAR, flat=COARSE_FLAT):
-    """A ``settled`` test for the coarse stage: it has found its basin.
-
-    The coarse level only has to find basins: its own optimum lies a few
-    percent from the full-resolution one (reduced resolution, few samples).
-    Settled when a step moves less than ``xtol`` (internal units: relative
-    inverse focus, log tan(angle/2)); when the iterate walks to within
-    ``near`` of an earlier candidate's end (that basin; the barrier test of
-    :func:`_merge_basins` then decides); or when the last step lowered the
-    loss by less than the fraction ``flat``: the iterate is then walking along
-    the valley of equal blur, where the coarse level cannot tell positions
-    apart (its own Monte Carlo noise is ~sqrt(2 / pixels), over 1% of the
-    loss at 64x48) and the truth and its twin can lie with no barrier between;
-    the full-resolution stage chooses there. ``flat=None`` (Nelder-Mead, whose
-    successive evaluations are not descent steps): no loss test.
-    """
-    start = len(run.history)
-
-    def settled(y_prev, y):
-        if _dist(y, y_prev) < xtol:
-            return True
-        if any(_dist(y, e) < near for e in ends):
-            return True
-        if flat is None:
-            return False
-        losses = [e["loss"] for e in run.history[start:]]
-        return len(losses) >= 2 and losses[-2] - losses[-1] < flat * abs(losses[-2])
-    return settled
-
-
-#: The refinement at spp/4 ends at its first Newton step that moves both parameters by less than
-#: REFINE_STEP of their standard errors there (about twice the final stage's), taking the point
-#: that step reaches (the one-step estimator, as the final stage: see ONE_STEP), or when a step
-#: moves them by less than REFINE_FRAC; the final stage takes it from there. Measured by
-#: ``scripts/refine_step.py`` (6 blind fits per example): REFINE_STEP 4 against 0 (the REFINE_FRAC
-#: test alone) saves one evaluation per candidate (box_wall 7.5 -> 6.0 per fit, spheres 6.2 -> 4.0,
-#: tilted_plane 3.8 -> 2.8) with no more final evaluations and the same errors in standard errors;
-#: 8 made the final stage need a second evaluation more often on the spheres.
-REFINE_FRAC, REFINE_STEP = 0.5, 4.0
-
-#: The final stage ends at its first Newton step that moves both parameters by less than
-#: ONE_STEP standard errors; the point it reaches is the result (the one-step estimator, see
-#: _within_noise). Measured by ``scripts/one_step.py`` (30 blind fits, three examples, five
-#: lenses): the first step was under 8 in 27, the second in the other 3; the one-step and the
-#: iterated results differ by 0.12 standard errors (median), at most 1.31, about what the
-#: iterates themselves circle over on the spheres (edges make the fixed-seed render piecewise
-#: constant).
-ONE_STEP = 8.0
+#: Two iterates closer than this (internal units: relative inverse focus, log tan) are one root.
+SAME_ROOT = 5e-2
 
 
 def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
-                  one_step=0.0, floor=None, ends=(), near=COARSE_NEAR):
+                  one_step=0.0, floor=None, ends=(), near=SAME_ROOT):
     """A ``settled`` test for the paired Newton stages, from the Monte Carlo covariance of the last evaluation.
 
     The standard errors here are the noise's alone (:func:`_noise_covariance`):
@@ -1032,11 +956,6 @@ def _cap(jacs) -> np.ndarray:
     return CAP * np.quantile(np.abs(np.asarray(jacs).reshape(-1, 2)[::CAP_STRIDE]), CAP_QUANTILE, axis=0).astype(np.float64)
 
 
-#: The cluster jackknife in covariance_pair (False: the plain sandwich; ``scripts/coverage.py
-#: --plain-sandwich`` compares the two).
-JACKKNIFE = True
-
-
 def _pair_arrays(jacs, imgs, target, weight, gain=None):
     """(J_a, J_b, r_a, r_b) of a pair evaluation, float64, masked; the Jacobians clipped (see CAP).
 
@@ -1062,7 +981,7 @@ def _pixel_outer(Ja: np.ndarray, Jb: np.ndarray) -> np.ndarray:
 
 
 def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray, step=None,
-                    gain=None):
+                    gain=None, jackknife=True):
     """Sandwich covariance for the paired estimating equation J_b^T r_a + J_a^T r_b = 0.
 
     ``jacs`` (2, H, W, C, 2) and ``imgs`` (2, H, W, C) from two independent
@@ -1086,7 +1005,7 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     contribution by what the others leave, and tends to the sandwich as the
     clusters grow many.
     """
-    return _covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight, gain=gain), step=step)
+    return _covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight, gain=gain), step=step, jackknife=jackknife)
 
 
 def _pair_halves(Ja, Jb, ra, rb):
@@ -1095,7 +1014,7 @@ def _pair_halves(Ja, Jb, ra, rb):
     return 0.5 * (gram + gram.T), np.einsum("hwck,hwc->hwk", Jb, ra), np.einsum("hwck,hwc->hwk", Ja, rb)
 
 
-def _covariance_of_pair(Ja, Jb, ra, rb, step=None):
+def _covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
     """:func:`covariance_pair` from the arrays of :func:`_pair_arrays`."""
     gram, ba, ab = _pair_halves(Ja, Jb, ra, rb)
     g = _cluster_sums(ba + ab)
@@ -1104,7 +1023,7 @@ def _covariance_of_pair(Ja, Jb, ra, rb, step=None):
     if step is not None:
         g = g + Ac @ np.asarray(step, dtype=np.float64)
     cov = _sandwich(2.0 * gram, g.T @ g)
-    if not JACKKNIFE or not np.all(np.isfinite(cov)) or len(g) < 8:
+    if not jackknife or not np.all(np.isfinite(cov)) or len(g) < 8:
         return cov, gram
     rest = Ac.sum(axis=0)[None] - Ac
     with np.errstate(all="ignore"):
@@ -1152,211 +1071,348 @@ def _max_blur_px(scene, lens, depths) -> float:
     return float(np.max(t * np.abs(1 - f / depths)) / pix) if len(depths) else 0.0
 
 
-def fit(scene, target, *, init=None, spp=None, solver="levenberg-marquardt", mask=None, seed=0, progress=True,
-        exposure="fit", edges=True, unbiased=True, max_steps=40, rtol=1e-4, atol=1e-7, blind_spp=8) -> FitResult:
+@dataclass(frozen=True)
+class FitConfig:
+    """Settings of :func:`fit` that trade cost, precision and robustness; pass one to change them.
+
+    ``precision``: the relative standard error wanted on both parameters; the
+    final stage raises its spp (fresh seeds, from where it ended) until both
+    stderrs are within it, up to ``max_spp_factor`` times the fit's spp. It
+    stops early, with a warning, where the target's own noise alone exceeds
+    the goal (more renders cannot help). 0 or None: one final stage.
+    ``search``: the global stage (:class:`thinlens.search.SearchConfig`).
+    ``refine_step``: the spp/4 refinement ends at its first Newton step under
+    this many Monte Carlo standard errors (the point it reaches is taken).
+    ``one_step``: the same for the final stage, whose last point is the
+    result (the one-step estimator). ``corner_z``: the estimate must beat the
+    no-blur image by this many standard errors of their loss difference for
+    the status ``converged``. ``jackknife``: the cluster jackknife for the
+    covariance (False: the plain cluster sandwich).
+    """
+
+    precision: float | None = 0.005
+    max_spp_factor: int = 16
+    search: object = None
+    refine_step: float = 4.0
+    refine_frac: float = 0.5
+    one_step: float = 8.0
+    corner_z: float = 3.0
+    jackknife: bool = True
+
+    def __post_init__(self):
+        from .search import SearchConfig
+        if self.search is None:
+            object.__setattr__(self, "search", SearchConfig())
+        if self.precision is not None and not (0 <= self.precision < 1):
+            raise ValueError(f"precision must be in [0, 1) (a relative stderr), got {self.precision!r}")
+        if int(self.max_spp_factor) < 1:
+            raise ValueError(f"max_spp_factor must be >= 1, got {self.max_spp_factor!r}")
+
+
+STATUSES = ("converged", "undetermined", "failed")
+
+
+def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, solver="levenberg-marquardt", mask=None,
+        seed=0, progress=True, exposure="fit", edges=True, unbiased=True, max_steps=40, rtol=1e-4, atol=1e-7,
+        config: FitConfig | None = None) -> FitResult:
     """Recover (focus_dist, defocus_angle) of the scene's camera from ``target``.
 
     ``scene``: a scene from :func:`thinlens.load_scene` (geometry, materials,
     lights, pose and fov known); ``target``: linear (H, W, C) image of the
-    film's size; ``init``: (focus_dist, defocus_angle) or None for the blind
-    search; ``spp``: samples per pixel of each of the final stage's two renders
-    (least squares; the scalar solvers split it between their two; default: the scene's
-    sampler, at least 64); ``solver``: one of :data:`SOLVERS` -- the
-    least-squares solvers (Levenberg-Marquardt, Gauss-Newton) run the coarse
-    stage and are the fallback of the Newton refinement on the unbiased
-    estimating equation; BFGS and Nelder-Mead run every stage on the
+    film's size; ``init``: (focus_dist, defocus_angle) or None for the global
+    search (:mod:`thinlens.search`); ``spp``: samples per pixel of each of the
+    final stage's two renders (default: the scene's sampler, at least 64);
+    ``precision``: the relative stderr wanted on both parameters (default
+    ``config.precision``, 0.5%): the final stage raises its spp up to
+    ``max_spp`` (default ``config.max_spp_factor`` x spp) to reach it, and says
+    so where it cannot; ``solver``: one of :data:`SOLVERS` -- the
+    least-squares solvers run the unbiased Newton refinement (with
+    Levenberg-Marquardt as its fallback), BFGS and Nelder-Mead minimise the
     noise-corrected loss; ``mask``: optional (H, W) boolean of pixels to use;
     ``seed``: base Monte Carlo seed (runs are deterministic given it);
-    ``exposure``: "fit" (default) makes one gain per colour channel between
-    the renders and the target a nuisance parameter, profiled out at every
-    evaluation: a target from another renderer, or a photo, rarely shares
-    Mitsuba's exposure, and a gain of 1.05 left in the residual moved the
-    lens by 4% (it changes contrast, which the fit would take for blur);
-    fitting it raises the lens standard errors by 0.02-1.9% on the examples
-    (``scripts/target_mismatch.py``).
-    "fixed": the renders' radiometry is the target's;
-    ``edges``: passed to the Jacobian; ``unbiased=False`` turns the
-    noise-bias corrections off (``solver`` on plain L2 with the exact
-    derivative of the noisy render at every stage), for comparison only.
-    Raises ValueError on bad input before any rendering.
+    ``exposure``: "fit" (default: one gain per colour channel between render
+    and target, profiled out) or "fixed"; ``edges``: passed to the Jacobian;
+    ``unbiased=False``: plain L2 everywhere, for comparison only; ``config``:
+    a :class:`FitConfig`.
+
+    The result's ``status``: ``converged``; ``undetermined`` (the image does
+    not determine a parameter: a near-pinhole image, where angle ~ 0 is the
+    answer and focus_dist is free, or a single depth); ``failed``. Raises
+    ValueError on bad input before any rendering, and
+    :class:`thinlens.render.RenderError` (one line naming the call and lens)
+    when the renderer fails.
     """
     from .render import get_lens, sensor_of
-    if solver not in SOLVERS:
-        raise ValueError(f"solver: unknown value {solver!r}; expected one of {', '.join(SOLVERS)}")
-    if exposure not in EXPOSURES:
-        raise ValueError(f"exposure: unknown value {exposure!r}; expected one of {', '.join(EXPOSURES)}")
-    fit_gain = exposure == "fit"
-    sensor_of(scene)
-    warnings: list[str] = []
-    init = _check_init(init)
-    scene, target = _rgb_scene(scene, target)
-    target, weight = _check_target(scene, target, mask, warnings)
-    if spp is None:
-        spp = max(64, int(sensor_of(scene).sampler().sample_count()))
-    if int(spp) < 2:
-        raise ValueError(f"spp must be >= 2 (the corrected loss uses two half-spp renders), got {spp!r}")
-    spp = int(spp)
-    f0, a0 = get_lens(scene)
-
-    run = _Run(progress)
+    config = config or FitConfig()
+    if precision is not None:
+        config = dataclasses.replace(config, precision=precision)
+    p = _Problem.make(scene, target, init=init, spp=spp, max_spp=max_spp, solver=solver, mask=mask, exposure=exposure,
+                      config=config)
+    f0, a0 = get_lens(p.scene)
+    run = _Run(progress, jackknife=config.jackknife)
     from tqdm import tqdm
     run.bar = tqdm(desc="fit", unit="it", disable=not progress, leave=False)
     try:
-        integrator, integrator_note = choose_integrator(scene)
-        depths = scene_depths(scene)
+        integrator, integrator_note = choose_integrator(p.scene)
+        depths = scene_depths(p.scene)
         if len(depths) < 16:
             raise ValueError("scene: the camera sees (almost) no geometry: nothing carries blur")
         z_lo, z_hi = float(np.percentile(depths, 2)), float(np.percentile(depths, 98))
         coords = Coords(z_ref=math.sqrt(z_lo * z_hi))
-        full = Level(scene, target, weight, 1, fit_gain)
-        k = _coarse_factor(*target.shape[:2], spp, blind_spp)
-        coarse = _level(scene, target, weight, k, blind_spp, integrator, fit_gain)
-
-        if init is None:
-            candidates = _blind_search(coarse, coords, (z_lo, z_hi), blind_spp, seed, run, integrator)
-        else:
-            candidates = [coords.to_internal(*init)]
+        full = Level(p.scene, p.target, p.weight, 1, p.fit_gain)
+        starts = _starts(p, full, coords, (z_lo, z_hi), integrator, seed, run)
         stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, seed=seed, solver=solver,
-                         unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol,
-                         scale=_scale(coarse, candidates[0], coords, blind_spp * 2, seed, run, integrator, edges))
-
-        # Stage A: each candidate refined at the coarse level (exact derivative of a common-random-
-        # numbers objective: biased towards less blur at this spp, but only the basin matters
-        # here). Candidates that end in one basin are merged; none is dropped for its loss: at
-        # reduced resolution the occlusion edges that tell a twin from the truth are blurred away
-        # (box_wall at (8, 2): the coarse level preferred the twin at 17, 0.55 by > 3 standard
-        # errors; full resolution picks the truth).
-        if coarse.factor > 1:
-            zs = []
-            for ci, z in enumerate(candidates):
-                zs.append(stages.local(coarse, z, blind_spp * 2, 10 + ci, f"coarse{ci}", rtol=1e-3,
-                                       max_steps=min(max_steps, COARSE_STEPS[min(ci, 1)]),
-                                       settled=_coarse_settled(run, zs, flat=None if solver == "nelder-mead"
-                                                               else COARSE_FLAT))[0])
-            candidates = _merge_basins(coarse, zs, blind_spp * 2, seed, coords, integrator, run)
-        # Stage B: the candidates at full resolution and spp/4, with common seeds; the better kept.
-        spp_b = max(8, spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
-        zs, floor, scored = [], None, []
-        for ci, z in enumerate(candidates):
-            zr, ok_b, _ = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=REFINE_FRAC, one_step=REFINE_STEP,
-                                        floor=floor, ends=zs)
-            if zr is None:
-                continue
-            zs.append(zr)
-            pl = run.pair_loss(full)
-            scored.append(run.pair_terms(full) if ok_b else None)
-            if pl is not None and (floor is None or pl[0] < floor[0]):
-                floor = pl
-        if len(zs) > 1:
-            # Ranked first by the corrected loss of each stage's last evaluation: the stages share
-            # their seeds, so these are common-random-number losses already paid for, each a step of
-            # less than REFINE_STEP noise standard errors from its stage's end (k standard errors off
-            # the root raise the loss by about k^2 / sqrt(pixels) of its own standard error: 0.04 at
-            # k = 4 and 256x192x3 values). Where that does not
-            # separate them by AMBIGUOUS standard errors (and where a stage did not converge, or for
-            # the other solvers), two fresh renders at each end at twice the spp decide (_rank): at
-            # the refinement's own spp a Gaussian-filtered box_wall target picked the worse of two
-            # candidates, 0.4 standard errors apart, whose loss at 256 spp was twice the other's.
-            gap = -math.inf
-            if all(t is not None for t in scored):
-                ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)),
-                                key=lambda r: r[0])
-                gap = _rank_gap(ranked, full)
-            if gap < AMBIGUOUS:
-                ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
-                gap = _rank_gap(ranked, full)
-            z0_, z1_ = ranked[0][1], ranked[1][1]
-            a0_, a1_ = coords.to_lens_np(z0_), coords.to_lens_np(z1_)
-            rel = abs(a0_[0] - a1_[0]) / a0_[0] + abs(a0_[1] - a1_[1]) / a0_[1]
-            if gap < AMBIGUOUS and rel > 0.02:
-                warnings.append(f"ambiguous: a second solution focus_dist={a1_[0]:.4g}, defocus_angle={a1_[1]:.4g} "
-                                f"fits within noise ({gap:.1f} standard errors worse); "
-                                f"the twin on the other side of a depth is not ruled out by this image")
-            zs = [ranked[0][1]]
-        z = zs[0]
-
-        # Stage C: the final spp with fresh seeds (for least squares: two renders of spp each), until
-        # a step moves less than ONE_STEP standard errors (the one-step estimator).
-        z, ok, msg = stages.refine(full, z, spp, 40, "final", frac=0.25, each=spp, one_step=ONE_STEP)
+                         unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config,
+                         scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, integrator, edges))
+        z = _refine_starts(full, starts, stages, p, seed, run, coords, integrator)
+        z, ok, msg, spp_used = _final(full, z, stages, p, run)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
-        # Uncertainty at the optimum, from independent samples: the paired stage's last
-        # evaluation carries them when that stage converged (after a failed stage it may
-        # lie elsewhere); otherwise two Jacobians and a residual at fresh seeds.
-        cov, gram = (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None)
-        paired_cov = cov is not None
-        gain = full.gain(run.last[2]) if paired_cov else None
-        if cov is None:
-            from .render import jacobian, render
-            kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
-            if edges is not True:
-                kw["edges"] = edges
-            _, jac = jacobian(scene, seed=_seeds(seed, 50), **kw)
-            _, jac2 = jacobian(scene, seed=_seeds(seed, 52), **kw)
-            img = render(scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
-                         integrator=integrator)
-            run.renders += 3
-            gain = full.gain(img)
-            resid = full.residual(img)
-            jac, jac2 = (j.astype(np.float64) * gain[:, None] for j in (jac, jac2))
-            cov = covariance(jac, resid, weight, jac2)
-            gram = np.einsum("hwck,hwcl->kl", jac * weight[..., None], jac2 * weight[..., None])
-            gram = 0.5 * (gram + gram.T)
-        se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
-        _identifiability(scene, lens, se, cov, gram, depths, warnings)
-        blur_z = _blur_warning(run, full, gain, warnings) if paired_cov else None  # needs the final pair
-        converged = bool(ok)
-        message = f"{msg}; rendered with {integrator_note}"
-        if fit_gain and gain is not None:
-            message += f"; {_GAIN_TAG}" + "/".join(f"{g:.4f}" for g in gain)
-        if blur_z is not None:
-            message += f"; {_BLUR_TAG}{blur_z:+.1f}"
+        unc = _uncertainty(full, lens, stages, ok, p, spp_used, seed, run, integrator, edges)
+        se = unc["se"]
+        _identifiability(p.scene, lens, se, unc["cov"], unc["gram"], depths, p.warnings)
+        if not unc["paired"]:
+            p.warnings.append("uncertainty: from fresh Jacobians at the estimate (the final stage did not converge)")
+        corner = _corner_gap(full, lens, p, spp_used, seed, run, integrator) if ok else math.nan
+        status = _status(ok, lens, se, _max_blur_px(p.scene, lens, depths), corner, config, p.warnings)
+        precision_met = _precision_met(lens, se, config.precision)
+        if status == "converged" and not precision_met and config.precision:
+            p.warnings.append(f"precision: stderrs {100 * se[0] / lens[0]:.2g}% and {100 * se[1] / lens[1]:.2g}% "
+                              f"miss the goal of {100 * config.precision:.2g}% at {spp_used} spp (max_spp "
+                              f"{p.max_spp}); raise max_spp or lower the goal")
+    except Exception as e:
+        from . import bridge
+        err = bridge.take_error()
+        if err is not None:
+            raise err from e
+        raise
     finally:
         run.bar.close()
         from .render import set_lens
-        set_lens(scene, focus_dist=f0, defocus_angle=a0)
+        set_lens(p.scene, focus_dist=f0, defocus_angle=a0)
     return FitResult(focus_dist=lens[0], defocus_angle=lens[1], focus_dist_stderr=float(se[0]),
-                     defocus_angle_stderr=float(se[1]), converged=converged, message=message, warnings=warnings,
-                     history=run.history, renders=run.renders, wall_time_s=time.perf_counter() - run.t0)
+                     defocus_angle_stderr=float(se[1]), status=status, message=f"{msg}; rendered with {integrator_note}",
+                     warnings=p.warnings, covariance=np.asarray(unc["cov"], dtype=float).tolist(),
+                     gains=None if unc["gain"] is None or not p.fit_gain else [float(g) for g in unc["gain"]],
+                     blur_z=unc["blur_z"], corner_z=None if math.isnan(corner) else float(corner),
+                     precision=config.precision, precision_met=precision_met, spp=int(spp_used),
+                     stages=_stage_stats(run), history=run.history, renders=run.renders,
+                     wall_time_s=time.perf_counter() - run.t0)
 
 
-def _merge_basins(level, zs, spp, seed, coords, integrator, run, near=COARSE_NEAR):
-    """Candidates near each other with no loss barrier between them are one basin: the better of each such pair is kept.
+@dataclass
+class _Problem:
+    """What fit() was given, checked: the scene (RGB film), target and weight, spp, budget, warnings."""
 
-    Two coarse ends within ``near`` (internal units) are compared with the
-    coarse loss (common random numbers) at their midpoint: a twin across a
-    depth has a barrier between, two ends of one basin have none. Ends further
-    apart are all kept, barrier or not: the coarse level's valley of equal
-    blur can hold the truth and its twin with no barrier between them, at
-    losses equal within its noise (box_wall at (8, 2), seed 1: ends at focus
-    11 and 8.5; full resolution tells them apart). Up to three coarse renders
-    per pair.
+    scene: object
+    target: np.ndarray
+    weight: np.ndarray
+    init: tuple | None
+    spp: int
+    max_spp: int
+    fit_gain: bool
+    config: FitConfig
+    warnings: list
+
+    @classmethod
+    def make(cls, scene, target, *, init, spp, max_spp, solver, mask, exposure, config):
+        from .render import sensor_of
+        if solver not in SOLVERS:
+            raise ValueError(f"solver: unknown value {solver!r}; expected one of {', '.join(SOLVERS)}")
+        if exposure not in EXPOSURES:
+            raise ValueError(f"exposure: unknown value {exposure!r}; expected one of {', '.join(EXPOSURES)}")
+        sensor_of(scene)
+        warnings: list[str] = []
+        init = _check_init(init)
+        scene, target = _rgb_scene(scene, target)
+        target, weight = _check_target(scene, target, mask, warnings)
+        if spp is None:
+            spp = max(64, int(sensor_of(scene).sampler().sample_count()))
+        if int(spp) != spp or int(spp) < 2:
+            raise ValueError(f"spp must be an integer >= 2 (the corrected loss uses two renders), got {spp!r}")
+        spp = int(spp)
+        top = spp * int(config.max_spp_factor) if max_spp is None else max_spp
+        if int(top) != top or int(top) < spp:
+            raise ValueError(f"max_spp must be an integer >= spp ({spp}), got {max_spp!r}")
+        return cls(scene, target, weight, init, spp, int(top), exposure == "fit", config, warnings)
+
+
+def _starts(p: _Problem, full: Level, coords, depth_range, integrator, seed, run) -> list:
+    """Where the refinement starts: ``init``, or the global search's starts (best first)."""
+    if p.init is not None:
+        return [coords.to_internal(*p.init)]
+    from .render import film_size, sensor_of
+    from .search import global_search
+    x_fov = float(np.asarray(sensor_of(p.scene).x_fov).ravel()[0])
+    pixel_tan = 2 * math.tan(math.radians(x_fov) / 2) / film_size(p.scene)[1]
+    found = global_search(p.scene, p.target, p.weight, coords, depth_range, pixel_tan, integrator=integrator,
+                          fit_gain=p.fit_gain, seed=seed, run=run, config=p.config.search)
+    return found.starts
+
+
+def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, integrator):
+    """The starts at full resolution and spp/4 with common seeds; the best by the corrected loss (its runner-up
+    named in a warning when within noise)."""
+    spp_b = max(8, p.spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
+    cfg = p.config
+    zs, floor, scored = [], None, []
+    for ci, z in enumerate(starts):
+        zr, ok_b, _ = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=cfg.refine_frac,
+                                    one_step=cfg.refine_step, floor=floor, ends=zs)
+        if zr is None:
+            continue
+        zs.append(zr)
+        pl = run.pair_loss(full)
+        scored.append(run.pair_terms(full) if ok_b else None)
+        if pl is not None and (floor is None or pl[0] < floor[0]):
+            floor = pl
+    if not zs:
+        return starts[0]
+    if len(zs) == 1:
+        return zs[0]
+    # The refinements' last evaluations share their seeds: common-random-number losses already paid
+    # for. Where they do not separate the candidates by AMBIGUOUS standard errors, two fresh renders
+    # at each end at twice the spp decide (_rank).
+    gap = -math.inf
+    if all(t is not None for t in scored):
+        ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)), key=lambda r: r[0])
+        gap = _rank_gap(ranked, full)
+    if gap < AMBIGUOUS:
+        ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
+        gap = _rank_gap(ranked, full)
+    a0_, a1_ = coords.to_lens_np(ranked[0][1]), coords.to_lens_np(ranked[1][1])
+    rel = abs(a0_[0] - a1_[0]) / a0_[0] + abs(a0_[1] - a1_[1]) / a0_[1]
+    if gap < AMBIGUOUS and rel > 0.02:
+        p.warnings.append(f"ambiguous: a second solution focus_dist={a1_[0]:.4g}, defocus_angle={a1_[1]:.4g} "
+                          f"fits within noise ({gap:.1f} standard errors worse); "
+                          f"the twin on the other side of a depth is not ruled out by this image")
+    return ranked[0][1]
+
+
+def _final(full, z, stages, p: _Problem, run):
+    """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met.
+
+    Each round's stderrs split into the target's part, which more renders do
+    not shrink, and the renders' Monte Carlo part (:func:`_noise_covariance`),
+    which falls as 1/spp: the next spp is the power-of-two multiple predicted
+    to meet the goal, within ``max_spp``. Returns (z, ok, message, spp).
+    """
+    cfg, spp = p.config, p.spp
+    for rnd in range(4):
+        stage = "final" if rnd == 0 else f"final{rnd}"
+        z, ok, msg = stages.refine(full, z, spp, 40 + 2 * rnd, stage, frac=0.25, each=spp, one_step=cfg.one_step)
+        if not ok or not cfg.precision or not stages.paired:
+            return z, ok, msg, spp
+        lens = np.array(stages.coords.to_lens_np(z))
+        total = run.pair_covariance(full, at=lens)
+        noise = run.noise_covariance(full)
+        if total is None or noise is None:
+            return z, ok, msg, spp
+        var, mc = np.diag(total[0]), np.clip(np.diag(noise), 0, None)
+        goal = (0.9 * cfg.precision * lens) ** 2
+        short = var > (cfg.precision * lens) ** 2
+        if not np.any(short) or not np.all(np.isfinite(var)):
+            return z, ok, msg, spp
+        own = np.clip(var - mc, 0, None)  # the target's noise (and any misfit): not the renders'
+        if np.all(mc[short] < 0.25 * var[short]):
+            i = int(np.argmax(np.where(short, var / goal, 0)))
+            p.warnings.append(f"precision: the target's own noise limits {PARAMS[i]} to a stderr of about "
+                              f"{100 * math.sqrt(own[i]) / abs(lens[i]):.2g}%: more samples cannot reach "
+                              f"{100 * cfg.precision:.2g}%")
+            return z, ok, msg, spp
+        with np.errstate(divide="ignore"):
+            need = float(np.max(np.where(goal > own, mc * spp / np.maximum(goal - own, 1e-300), np.inf)))
+        nxt = min(p.max_spp, spp * 2 ** max(1, math.ceil(math.log2(min(max(need / spp, 1.0), 2.0 ** 20)))))
+        if nxt <= spp:
+            return z, ok, msg, spp
+        spp = nxt
+    return z, ok, msg, spp
+
+
+def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, integrator, edges) -> dict:
+    """Covariance of the estimate (the final pair's cluster jackknife; fresh Jacobians after a failed stage),
+    its stderrs, J^T J, the exposure gain and the blur score."""
+    cov, gram = (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None)
+    paired = cov is not None
+    gain = full.gain(run.last[2]) if paired else None
+    if cov is None:
+        from .render import jacobian, render
+        kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
+        if edges is not True:
+            kw["edges"] = edges
+        _, jac = jacobian(p.scene, seed=_seeds(seed, 50), **kw)
+        _, jac2 = jacobian(p.scene, seed=_seeds(seed, 52), **kw)
+        img = render(p.scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
+                     integrator=integrator)
+        run.renders += 3
+        gain = full.gain(img)
+        jac, jac2 = (j.astype(np.float64) * gain[:, None] for j in (jac, jac2))
+        cov = covariance(jac, full.residual(img), p.weight, jac2)
+        gram = np.einsum("hwck,hwcl->kl", jac * p.weight[..., None], jac2 * p.weight[..., None])
+        gram = 0.5 * (gram + gram.T)
+    se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
+    blur_z = _blur_warning(run, full, gain, p.warnings) if paired else None  # needs the final pair
+    return dict(cov=cov, gram=gram, se=se, gain=gain, paired=paired, blur_z=blur_z)
+
+
+def _corner_gap(full, lens, p: _Problem, spp, seed, run, integrator) -> float:
+    """How many standard errors the no-blur image's corrected loss lies above the estimate's.
+
+    The no-blur corner is a stationary point of every loss (the image's
+    derivative in the angle vanishes there), where a solver "converges"
+    whatever the data say: the estimate counts only if the data prefer it. The
+    estimate's loss is the final pair's; the pinhole's, two renders at spp/4
+    with fresh seeds (independent of the final pair: their variances add).
     """
     from .render import render
-    s = _seeds(seed, 3)
+    est = run.pair_loss(full)
+    if est is None:
+        return math.nan
+    spp = max(2, spp // 4)
+    pair = np.stack([render(p.scene, focus_dist=lens[0], defocus_angle=0.0, spp=spp, seed=_seeds(seed, 60 + i),
+                            integrator=integrator) for i in (0, 1)])
+    run.renders += 2
+    ra, rb = full.residual(pair)
+    run.stage, run.iteration = "corner", 0
+    loss = float(np.sum(ra * rb)) / full.n_used
+    d2 = (ra - rb) ** 2
+    var = float(np.sum(0.25 * (ra + rb) ** 2 * d2 + 0.25 * d2 ** 2)) / full.n_used ** 2
+    run.log("corrected", (lens[0], 0.0), loss)
+    sd = math.sqrt(var + est[1])
+    return (loss - est[0]) / sd if sd > 0 else math.inf
 
-    def loss(z):
-        f, a = coords.to_lens_np(z)
-        r = level.residual(render(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=s, integrator=integrator))
-        run.renders += 1
-        run.log("render", (f, a), float(np.sum(r * r) / level.n_used))
-        return run.history[-1]["loss"]
 
-    run.stage = "merge"
-    kept = []  # [(loss, z)]
-    for z in zs:
-        lz = loss(z)
-        for i, (lk, zk) in enumerate(kept):
-            if _dist(z, zk) >= near:
-                continue
-            if loss(0.5 * (np.asarray(z) + np.asarray(zk))) <= max(lz, lk):
-                if lz < lk:
-                    kept[i] = (lz, z)
-                break
-        else:
-            kept.append((lz, z))
-    return [z for _, z in kept]
+def _status(ok, lens, se, blur_px, corner, config: FitConfig, warnings) -> str:
+    """converged / undetermined / failed (see :func:`fit`), with a warning saying why where not converged."""
+    if not ok:
+        return "failed"
+    if blur_px < 0.5:
+        return "undetermined"  # _identifiability has said so: a near-pinhole image
+    if not (corner > config.corner_z):
+        warnings.append(f"undetermined: the data do not prefer this blur to none (the no-blur image's loss is "
+                        f"{corner:.1f} standard errors above the estimate's, under {config.corner_z:g})")
+        return "undetermined"
+    if not all(math.isfinite(e) and e < abs(v) for e, v in zip(se, lens)):
+        return "undetermined"  # _identifiability names the parameter
+    return "converged"
+
+
+def _precision_met(lens, se, precision) -> bool:
+    return bool(precision) and all(math.isfinite(e) and e <= precision * abs(v) for e, v in zip(se, lens))
+
+
+def _stage_stats(run) -> list:
+    """Per stage: evaluations, renderer calls and seconds, from the history (stages in order of first use)."""
+    out, prev_r, prev_t = {}, 0, 0.0
+    for e in run.history:
+        name = e["stage"].rstrip("0123456789") or e["stage"]
+        s = out.setdefault(name, dict(stage=name, evaluations=0, renders=0, seconds=0.0))
+        s["evaluations"] += 1
+        s["renders"] += e["renders"] - prev_r
+        s["seconds"] += e["wall_time"] - prev_t
+        prev_r, prev_t = e["renders"], e["wall_time"]
+    return list(out.values())
 
 
 def _scale(level, z, coords, spp, seed, run, integrator, edges):
@@ -1391,6 +1447,7 @@ class _Stages:
     rtol: float
     atol: float
     scale: float
+    config: FitConfig = None
 
     #: Longest Newton step (internal units: relative inverse focus, log tan(angle/2)).
     MAX_MOVE = 0.5
@@ -1471,58 +1528,6 @@ class _Stages:
         return (z3, ok3, f"{msg}; {msg2}; {msg3}") if ok3 else (z2, False, f"{msg}; {msg2}; {msg3}")
 
 
-def _blind_search(level, coords, depth_range, spp, seed, run, integrator, n_s=GRID_SHAPE[0], n_v=GRID_SHAPE[1]):
-    """Grid over scaled inverse focus and log tan(angle/2) at the coarse level; up to three starts.
-
-    One render per grid point with common random numbers (plain L2: its noise
-    bias towards less blur is far smaller than the grid spacing; the
-    refinement stages remove it), all in one launch
-    (:func:`thinlens.render.render_lenses`: the renders are small, and launched
-    one by one their fixed overhead cost several renders at the final settings).
-    """
-    from .render import film_size, render_lenses, sensor_of
-    z_lo, z_hi = depth_range
-    s_grid = np.linspace(coords.z_ref / (30 * z_hi), coords.z_ref / (0.5 * z_lo), n_s)
-    h, w = film_size(level.scene)
-    x_fov = float(np.asarray(sensor_of(level.scene).x_fov).ravel()[0])
-    pix = 2 * math.tan(math.radians(x_fov) / 2) / (w * level.factor)  # full-resolution pixel
-    t_grid = np.geomspace(0.15 * pix, 0.9, n_v)  # up to ~84 degrees: wide apertures in shallow scenes
-    v_grid = np.log(t_grid)
-    lenses = [coords.to_lens_np((s, v)) for s in s_grid for v in v_grid]
-    imgs = render_lenses(level.scene, lenses, spp=spp, seed=_seeds(seed, 0), integrator=integrator)
-    L = np.empty((n_s, n_v))
-    run.stage = "blind"
-    for idx, (lens, img) in enumerate(zip(lenses, imgs)):
-        r = level.residual(img)
-        L.flat[idx] = float(np.sum(r * r) / level.n_used)
-        run.renders += 1
-        run.iteration = idx
-        run.log("render", lens, L.flat[idx])
-    return [np.array([s_grid[i], v_grid[j]]) for i, j in _grid_candidates(L)]
-
-
-def _grid_candidates(L: np.ndarray, most: int = 3, within: float = 1.5, pinhole_like: float = 0.98):
-    """Grid points (i over focus, j over aperture) to start from: best first, focus rows >= 2 apart.
-
-    A twin's basin and the truth's can merge into one valley on a coarse grid
-    (box_wall at (8, 2): the truth is a shoulder of the twin's valley, no
-    local minimum), so the starts are the best points of distinct focus rows,
-    not local minima. Left out: points more than ``within`` times the best
-    loss, and points no better than the smallest aperture of their row (the
-    flat no-blur plateau, where a minimum is only noise).
-    """
-    order = sorted(((L[i, j], i, j) for i in range(L.shape[0]) for j in range(L.shape[1])))
-    best = order[0][0]
-    chosen = [order[0][1:]]
-    for l, i, j in order[1:]:
-        if len(chosen) >= most or l > within * best:
-            break
-        if l >= pinhole_like * L[i, 0] or any(abs(i - c[0]) < 2 for c in chosen):
-            continue
-        chosen.append((i, j))
-    return chosen
-
-
 #: A warning when the score test of a lens-independent blur (:func:`blur_misfit`) is beyond
 #: BLUR_Z standard errors. Under a correct model it is centred, but wider than a standard normal:
 #: sd 1.36 and |z| up to 4.3 over 24 fits of the examples (``scripts/target_mismatch.py``).
@@ -1564,26 +1569,6 @@ def blur_misfit(Ja, Jb, ra, rb, Ia, Ib, weight):
     info = 2.0 * float(np.vdot(Da, Db))
     z = score / math.sqrt(var) if var > 0 else 0.0
     return z, (-score / info if info > 0 else math.nan)
-
-
-#: How fit()'s message reports the exposure gains and the blur score (read back by the functions below).
-_GAIN_TAG, _BLUR_TAG = "exposure fitted: target / render gain ", "depth-independent blur: score test z="
-
-
-def _tagged(message: str, tag: str):
-    return message.split(tag, 1)[1].split(";", 1)[0] if tag in message else None
-
-
-def reported_gains(result) -> np.ndarray | None:
-    """The per-channel exposure gains a :class:`FitResult`'s message reports (None: exposure fixed)."""
-    text = _tagged(result.message, _GAIN_TAG)
-    return None if text is None else np.array([float(g) for g in text.split("/")])
-
-
-def reported_blur_z(result) -> float | None:
-    """The blur score test's z a :class:`FitResult`'s message reports (None: not run, scalar solvers)."""
-    text = _tagged(result.message, _BLUR_TAG)
-    return None if text is None else float(text)
 
 
 def _blur_warning(run, level, gain, warnings):

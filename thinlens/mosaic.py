@@ -49,6 +49,16 @@ class LensMosaicSensor(DrThinLensSensor):
          - int, >= 1
          - Tiles across and down; the film's size is a multiple of them, with no crop window.
          - 1, 1
+       * - ``image_width``, ``image_height``
+         - int, pixels
+         - The camera's image, of which each tile shows a window (its fov and projection are
+           this image's).
+         - the tile's size
+       * - ``tile_offsets``
+         - string, pixels
+         - Each tile's window: its top-left pixel in the image, ``"x y"`` per tile, comma-separated
+           (a window lies inside the image).
+         - ``"0 0"`` for every tile
 
     Rays only (``sample_ray``, ``sample_ray_differential``): a light path that
     reaches the lens would belong to every tile at once, so
@@ -62,6 +72,17 @@ class LensMosaicSensor(DrThinLensSensor):
         if tuple(self.film().crop_size()) != tuple(size):
             raise ValueError("dr_thinlens_mosaic: the film must have no crop window")
         return tiles
+
+    def _image_size(self, props, size):
+        tile = (int(size[0]) // self._tiles[0], int(size[1]) // self._tiles[1])
+        image = (int(props.get("image_width", tile[0])), int(props.get("image_height", tile[1])))
+        self._tile_size = tile
+        self._offsets = parse_offsets(props.get("tile_offsets", ""), self._tiles[0] * self._tiles[1], tile, image)
+        if self._offsets is not None:
+            self._offset_x, self._offset_y = (mi.Float(self._offsets[:, i].astype(np.float32)) for i in (0, 1))
+        elif image != tile:
+            raise ValueError(f"image_width, image_height: {image} differ from the tile's {tile}: give tile_offsets")
+        return image
 
     def _check_lens(self) -> bool:
         n = self._tiles[0] * self._tiles[1]
@@ -86,8 +107,12 @@ class LensMosaicSensor(DrThinLensSensor):
         tx = dr.clip(dr.floor(x), 0, nx - 1)
         ty = dr.clip(dr.floor(y), 0, ny - 1)
         tile = mi.UInt32(ty) * nx + mi.UInt32(tx)
-        return (mi.Point2f(x - tx, y - ty), dr.gather(mi.Float, self.focus_dist, tile),
-                dr.gather(mi.Float, self.defocus_radius, tile))
+        u = mi.Point2f(x - tx, y - ty)
+        if self._offsets is not None:  # the tile's window of the image
+            (tw, th), (w, h) = self._tile_size, self._resolution
+            u = mi.Point2f((dr.gather(mi.Float, self._offset_x, tile) + u.x * tw) / w,
+                           (dr.gather(mi.Float, self._offset_y, tile) + u.y * th) / h)
+        return u, dr.gather(mi.Float, self.focus_dist, tile), dr.gather(mi.Float, self.defocus_radius, tile)
 
     def sample_direction(self, it, sample, active=True):
         raise NotImplementedError("dr_thinlens_mosaic traces rays from the camera only (no light tracing)")
@@ -126,6 +151,11 @@ class MosaicSampler(mi.Sampler):
          - int, pixels
          - A tile's size, and the whole film's.
          - 1
+       * - ``image_width``, ``tile_offsets``
+         - int, string (pixels)
+         - As the mosaic sensor's: with windows, a sample's stream is that of its pixel *in the
+           image*, so a window draws the numbers of the same pixels of a single render.
+         - the tile's width, none
     """
 
     def __init__(self, props: mi.Properties):
@@ -133,11 +163,16 @@ class MosaicSampler(mi.Sampler):
         self._props = {k: int(props.get(k, d)) for k, d in
                        (("sample_count", 4), ("seed", 0), ("tile_width", 1), ("tile_height", 1), ("film_width", 1),
                         ("film_height", 1))}
+        self._props["image_width"] = int(props.get("image_width", self._props["tile_width"]))
+        self._props["tile_offsets"] = str(props.get("tile_offsets", ""))
         self._base_seed = self._props["seed"]
         self._tile = (self._props["tile_width"], self._props["tile_height"])
         self._film = (self._props["film_width"], self._props["film_height"])
         if min(self._tile) < 1 or self._film[0] % self._tile[0] or self._film[1] % self._tile[1]:
             raise ValueError(f"tile size {self._tile} must divide the film's size {self._film}")
+        n = (self._film[0] // self._tile[0]) * (self._film[1] // self._tile[1])
+        offsets = parse_offsets(self._props["tile_offsets"], n, self._tile, (self._props["image_width"], 1 << 30))
+        self._offsets = None if offsets is None else tuple(mi.UInt32(offsets[:, i].astype(np.uint32)) for i in (0, 1))
         self.rng = mi.PCG32()
 
     def seed(self, seed, wavefront_size):
@@ -147,7 +182,13 @@ class MosaicSampler(mi.Sampler):
         spp = max(1, wavefront_size // (self._film[0] * self._film[1]))  # samples per pixel of this pass
         pixel, sample = lane // spp, lane % spp
         x, y = pixel % self._film[0], pixel // self._film[0]
-        local = ((y % h) * w + x % w) * spp + sample
+        if self._offsets is None:
+            local = ((y % h) * w + x % w) * spp + sample
+        else:  # the pixel's index in the image
+            tile = (y // h) * (self._film[0] // w) + x // w
+            ix = dr.gather(mi.UInt32, self._offsets[0], tile) + x % w
+            iy = dr.gather(mi.UInt32, self._offsets[1], tile) + y % h
+            local = (iy * self._props["image_width"] + ix) * spp + sample
         seed_value = mi.UInt32(self._base_seed) + mi.UInt32(seed)
         dr.make_opaque(seed_value)  # a new seed reuses the compiled kernel
         v0, v1 = mi.sample_tea_32(seed_value, local)
@@ -167,7 +208,8 @@ class MosaicSampler(mi.Sampler):
     def clone(self):
         props = mi.Properties("dr_mosaic_independent")
         for k, v in self._props.items():
-            props[k] = v
+            if k != "tile_offsets" or v:
+                props[k] = v
         s = MosaicSampler(props)
         s.set_sample_count(self.sample_count())
         return s
@@ -177,6 +219,26 @@ class MosaicSampler(mi.Sampler):
 
     def to_string(self):
         return f"MosaicSampler[sample_count={self.sample_count()}, tile={self._tile}, film={self._film}]"
+
+
+def parse_offsets(text: str, n: int, tile, image):
+    """(n, 2) int array of the tiles' window offsets from ``"x y, x y, ..."`` (None when ``text`` is empty)."""
+    if not text:
+        return None
+    try:
+        off = np.array([[int(v) for v in pair.split()] for pair in text.split(",")], dtype=np.int64)
+    except ValueError:
+        raise ValueError(f"tile_offsets: expected 'x y' pairs of integers, comma-separated, got {text[:60]!r}") from None
+    if off.shape != (n, 2):
+        raise ValueError(f"tile_offsets: {len(off)} windows for {n} tiles")
+    if off.min() < 0 or np.any(off + np.asarray(tile) > np.asarray(image)):
+        raise ValueError(f"tile_offsets: a {tile[0]}x{tile[1]} window leaves the {image[0]}x{image[1]} image")
+    return off
+
+
+def format_offsets(offsets) -> str:
+    """The ``tile_offsets`` string of an (n, 2) array of window offsets."""
+    return ",".join(f"{int(x)} {int(y)}" for x, y in offsets)
 
 
 def register():

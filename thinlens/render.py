@@ -20,6 +20,10 @@ from . import sensor as _sensor
 from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist, defocus_radius
 
 
+class RenderError(RuntimeError):
+    """The renderer failed inside a fit (a non-finite Jacobian, a crash in an integrator), in one line."""
+
+
 def is_dr_thinlens(s) -> bool:
     return isinstance(s, _sensor.DrThinLensSensor)
 
@@ -210,7 +214,8 @@ def render(scene, *, focus_dist=None, defocus_angle=None, spp=None, seed=0, inte
         img = integ.render(scene, s, seed=int(seed), spp=_check_spp(spp) or 0, develop=True, evaluate=True)
     out = _to_numpy(img)
     if not np.all(np.isfinite(out)):
-        raise FloatingPointError(f"render produced {np.count_nonzero(~np.isfinite(out))} non-finite pixels")
+        raise RenderError(f"render at lens {get_lens(scene)} produced {np.count_nonzero(~np.isfinite(out))} "
+                          "non-finite pixels")
     return out
 
 
@@ -252,6 +257,47 @@ def _sampler_seed(sampler):
     return int(seeds[0]) if seeds else 0
 
 
+def _mosaic_ok(scene, integ) -> bool:
+    """Whether a mosaic can stand for separate renders of this scene (see :func:`render_lenses`)."""
+    s = sensor_of(scene)
+    return (_mosaic_film(s.film()) is not None and _sampler_seed(s.sampler()) is not None
+            and isinstance(integ, mi.SamplingIntegrator) and dr.is_jit_v(mi.Float))
+
+
+def _launch_mosaic(scene, integ, lenses, tile, spp, seed, windows=None) -> np.ndarray:
+    """One mosaic render of tiles ``tile`` = (w, h) px, tile i at ``lenses[i]`` (and ``windows[i]``): (n, h, w, C)."""
+    from .mosaic import format_offsets
+    s = sensor_of(scene)
+    film, base_seed = _mosaic_film(s.film()), _sampler_seed(s.sampler())
+    (w, h), n = tile, len(lenses)
+    nx, ny = _mosaic_layout(n)
+    pad = nx * ny - n  # unused tiles repeat the last lens (and window)
+    lenses = list(lenses) + [lenses[-1]] * pad
+    d = scenes.camera_dict(scene, film={**film, "width": w * nx, "height": h * ny},
+                           sampler={"type": "dr_mosaic_independent", "sample_count": spp, "seed": base_seed,
+                                    "tile_width": w, "tile_height": h, "film_width": w * nx, "film_height": h * ny})
+    d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny)
+    if windows is not None:
+        H, W = film_size(scene)
+        offsets = format_offsets(list(windows) + [windows[-1]] * pad)
+        d.update(image_width=W, image_height=H, tile_offsets=offsets)
+        d["sampler"].update(image_width=W, tile_offsets=offsets)
+    mosaic = scenes.with_sensor(scene, d)
+    sensor = mosaic.sensors()[0]
+    p = mi.traverse(sensor)
+    p["focus_dist"] = mi.Float(np.array([f for f, _ in lenses], dtype=np.float32))
+    p["defocus_angle"] = mi.Float(np.array([a for _, a in lenses], dtype=np.float32))
+    p.update()
+    with dr.suspend_grad():
+        img = _to_numpy(integ.render(mosaic, sensor, seed=int(seed), spp=spp, develop=True, evaluate=True))
+    del mosaic, sensor, p
+    img = img.reshape(ny, h, nx, w, -1).transpose(0, 2, 1, 3, 4).reshape(nx * ny, h, w, -1)[:n]
+    if not np.all(np.isfinite(img)):
+        raise RenderError(f"render of {len(lenses)} lenses produced {np.count_nonzero(~np.isfinite(img))} "
+                          "non-finite pixels")
+    return img
+
+
 def render_lenses(scene, lenses, *, spp=None, seed=0, integrator=None) -> np.ndarray:
     """Images (n, H, W, C) of the scene at each lens (focus_dist, defocus_angle) of ``lenses``, in one launch.
 
@@ -267,39 +313,44 @@ def render_lenses(scene, lenses, *, spp=None, seed=0, integrator=None) -> np.nda
     """
     lenses = [(check_focus_dist(f), check_defocus_angle(a)) for f, a in lenses]
     integ = integrator or scene.integrator()
-    s = sensor_of(scene)
-    spp = _check_spp(spp) or int(s.sampler().sample_count())
-    film, base_seed = _mosaic_film(s.film()), _sampler_seed(s.sampler())
-    if (film is None or base_seed is None or not isinstance(integ, mi.SamplingIntegrator) or len(lenses) < 2
-            or not dr.is_jit_v(mi.Float)):  # a scalar variant renders one sample at a time anyway
+    spp = _check_spp(spp) or int(sensor_of(scene).sampler().sample_count())
+    if len(lenses) < 2 or not _mosaic_ok(scene, integ):
         return np.stack([render(scene, focus_dist=f, defocus_angle=a, spp=spp, seed=seed, integrator=integ)
                          for f, a in lenses]) if lenses else np.zeros((0,) + film_size(scene) + (0,), np.float32)
     h, w = film_size(scene)
     per_launch = max(1, MOSAIC_LANES // (h * w * spp))
-    out = []
-    for start in range(0, len(lenses), per_launch):
-        part = lenses[start:start + per_launch]
-        nx, ny = _mosaic_layout(len(part))
-        tiles = part + [part[-1]] * (nx * ny - len(part))  # unused tiles repeat the last lens
-        d = scenes.camera_dict(scene, film={**film, "width": w * nx, "height": h * ny},
-                               sampler={"type": "dr_mosaic_independent", "sample_count": spp, "seed": base_seed,
-                                        "tile_width": w, "tile_height": h,
-                                        "film_width": w * nx, "film_height": h * ny})
-        d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny)
-        mosaic = scenes.with_sensor(scene, d)
-        sensor = mosaic.sensors()[0]
-        p = mi.traverse(sensor)
-        p["focus_dist"] = mi.Float(np.array([f for f, _ in tiles], dtype=np.float32))
-        p["defocus_angle"] = mi.Float(np.array([a for _, a in tiles], dtype=np.float32))
-        p.update()
-        with dr.suspend_grad():
-            img = _to_numpy(integ.render(mosaic, sensor, seed=int(seed), spp=spp, develop=True, evaluate=True))
-        del mosaic, sensor, p
-        out.append(img.reshape(ny, h, nx, w, -1).transpose(0, 2, 1, 3, 4).reshape(nx * ny, h, w, -1)[:len(part)])
-    img = np.concatenate(out)
-    if not np.all(np.isfinite(img)):
-        raise FloatingPointError(f"render produced {np.count_nonzero(~np.isfinite(img))} non-finite pixels")
-    return img
+    return np.concatenate([_launch_mosaic(scene, integ, lenses[i:i + per_launch], (w, h), spp, seed)
+                           for i in range(0, len(lenses), per_launch)])
+
+
+def render_windows(scene, lenses, windows, size, *, spp=None, seed=0, integrator=None) -> np.ndarray:
+    """Windows of the image at each lens, in one launch: (n_lenses, n_windows, h, w, C).
+
+    ``windows``: top-left pixels (x, y) of windows of ``size`` = (w, h) pixels
+    inside the film. Each window holds the pixels of :func:`render`'s image at
+    that lens and ``seed`` -- the same random numbers, pixel by pixel (up to float
+    rounding of the film position) -- at the cost of rendering the windows alone:
+    a global search can compare many lenses at full resolution where the image
+    has structure. Scenes a mosaic cannot stand for are rendered whole and cut.
+    """
+    lenses = [(check_focus_dist(f), check_defocus_angle(a)) for f, a in lenses]
+    windows = [(int(x), int(y)) for x, y in windows]
+    (w, h), (H, W) = (int(size[0]), int(size[1])), film_size(scene)
+    for x, y in windows:
+        if not (0 <= x <= W - w and 0 <= y <= H - h):
+            raise ValueError(f"windows: a {w}x{h} window at ({x}, {y}) leaves the {W}x{H} film")
+    integ = integrator or scene.integrator()
+    spp = _check_spp(spp) or int(sensor_of(scene).sampler().sample_count())
+    if not lenses or not windows:
+        return np.zeros((len(lenses), len(windows), h, w, 0), np.float32)
+    if not _mosaic_ok(scene, integ):
+        imgs = [render(scene, focus_dist=f, defocus_angle=a, spp=spp, seed=seed, integrator=integ) for f, a in lenses]
+        return np.stack([np.stack([im[y:y + h, x:x + w] for x, y in windows]) for im in imgs])
+    tiles = [(lens, win) for lens in lenses for win in windows]
+    per_launch = max(1, MOSAIC_LANES // (h * w * spp))
+    out = [_launch_mosaic(scene, integ, [t[0] for t in part], (w, h), spp, seed, [t[1] for t in part])
+           for part in (tiles[i:i + per_launch] for i in range(0, len(tiles), per_launch))]
+    return np.concatenate(out).reshape(len(lenses), len(windows), h, w, -1)
 
 
 def forward_tangents(integrator, scene, sensor, variables, *, seed, spp):
@@ -430,7 +481,9 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
         from . import edges as _edges
         jac = jac + _edges.boundary_jacobian(scene, s, spp=_edges.edge_spp(n_spp), seed=int(seed), integrator=integ)
     if not (np.all(np.isfinite(out)) and np.all(np.isfinite(jac))):
-        raise FloatingPointError("jacobian produced non-finite values")
+        raise RenderError(f"jacobian at lens (focus_dist={float(focus_dist):.6g}, defocus_angle="
+                          f"{float(defocus_angle):.6g}) produced {np.count_nonzero(~np.isfinite(out))} non-finite "
+                          f"pixels and {np.count_nonzero(~np.isfinite(jac))} non-finite derivatives")
     return out, jac
 
 

@@ -175,8 +175,8 @@ class DrThinLensSensor(mi.Sensor):
         film = self.film()
         size = film.size()
         self._tiles = self._read_tiles(props, size)
-        # one image's resolution (the whole film, or a tile of a mosaic: thinlens.mosaic)
-        self._resolution = (int(size[0]) // self._tiles[0], int(size[1]) // self._tiles[1])
+        # one image's resolution (the whole film, or the image a mosaic's tiles show: thinlens.mosaic)
+        self._resolution = self._image_size(props, size)
         aspect = self._resolution[0] / self._resolution[1]
 
         if "fov" in props and "focal_length" in props:
@@ -215,6 +215,10 @@ class DrThinLensSensor(mi.Sensor):
     def _read_tiles(self, props, size):
         """Tiles across and down the film: one image (``thinlens.mosaic`` has more)."""
         return (1, 1)
+
+    def _image_size(self, props, size):
+        """(width, height) in pixels of the image the projection maps to [0, 1]^2: the film's."""
+        return (int(size[0]) // self._tiles[0], int(size[1]) // self._tiles[1])
 
     def _check_lens(self) -> bool:
         """Validate focus_dist and defocus_angle; whether the camera is a pinhole."""

@@ -1,0 +1,236 @@
+"""Scenes unlike the bundled examples, for the fit suite (``scripts/fit_suite.py``) and its quick tests.
+
+Each case is a Mitsuba scene dict with a pinhole ``perspective`` camera, a
+truth (focus_dist, defocus_angle) and what the fit should say: the target is
+Mitsuba's own ``thinlens`` at that lens and a high spp. They cover path
+tracing under a sky and sun and under an environment map, an interior lit by
+an area light, subtle (sub-pixel) and huge blur, focus in front of and
+behind everything, cylinders, cubes and smooth meshes, a non-square film
+with ``fov_axis`` y, fov 20 and 70 degrees, and the near-pinhole and
+single-plane cases the image does not determine.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _texture(seed: int, size: int = 128, scale: float = 1.0):
+    from .scenes import smooth_noise_texture
+    import mitsuba as mi
+    t = smooth_noise_texture(size, seed).astype(np.float32)[..., :3]
+    return {"type": "bitmap", "bitmap": mi.Bitmap(t * scale), "raw": True, "filter_type": "bilinear"}
+
+
+def _diffuse(c):
+    return {"type": "diffuse", "reflectance": c if isinstance(c, dict) else {"type": "rgb", "value": c}}
+
+
+def _camera(origin, target, fov, w, h, spp, fov_axis="x"):
+    import mitsuba as mi
+    return {"type": "perspective", "fov": fov, "fov_axis": fov_axis,
+            "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent", "sample_count": spp}}
+
+
+def _sky_envmap(w: int = 64, h: int = 32):
+    """A sky with a horizon gradient and a soft sun spot, as an ``envmap``."""
+    import mitsuba as mi
+    v = (np.arange(h) + 0.5) / h
+    u = (np.arange(w) + 0.5) / w
+    sky = np.zeros((h, w, 3), np.float32)
+    sky[:] = (0.4 + 0.8 * (1 - v)[:, None, None]) * np.array([0.55, 0.7, 1.0])
+    sun = np.exp(-(((u[None] - 0.3) * 8) ** 2 + ((v[:, None] - 0.25) * 10) ** 2)) * 6
+    sky += sun[..., None].astype(np.float32)
+    return {"type": "envmap", "bitmap": mi.Bitmap(sky)}
+
+
+def _torus_ply(path, R=0.6, r=0.25, n=48, m=24):
+    """A smooth-shaded torus (vertex normals) as a binary-free ASCII PLY."""
+    i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+    a, b = 2 * np.pi * i / n, 2 * np.pi * j / m
+    p = np.stack([(R + r * np.cos(b)) * np.cos(a), r * np.sin(b), (R + r * np.cos(b)) * np.sin(a)], -1).reshape(-1, 3)
+    nrm = np.stack([np.cos(b) * np.cos(a), np.sin(b), np.cos(b) * np.sin(a)], -1).reshape(-1, 3)
+    idx = lambda ii, jj: (ii % n) * m + (jj % m)  # noqa: E731
+    faces = [(idx(ii, jj), idx(ii + 1, jj), idx(ii + 1, jj + 1)) for ii in range(n) for jj in range(m)]
+    faces += [(idx(ii, jj), idx(ii + 1, jj + 1), idx(ii, jj + 1)) for ii in range(n) for jj in range(m)]
+    with open(path, "w") as fh:
+        fh.write(f"ply\nformat ascii 1.0\nelement vertex {len(p)}\nproperty float x\nproperty float y\n"
+                 f"property float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
+                 f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
+        for q, nn in zip(p, nrm):
+            fh.write(f"{q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {nn[0]:.6f} {nn[1]:.6f} {nn[2]:.6f}\n")
+        for f in faces:
+            fh.write(f"3 {f[0]} {f[1]} {f[2]}\n")
+    return str(path)
+
+
+def garden(w=160, h=120, spp=64, fov=45.0):
+    """Three spheres (one textured) resting on a textured ground; path tracing under a sky and a sun."""
+    import mitsuba as mi
+    return {"type": "scene", "integrator": {"type": "path", "max_depth": 3},
+            "sensor": _camera([0, 1.2, -0.5], [0, 0.6, 5], fov, w, h, spp),
+            "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5, 0.6, 0.8]}},
+            "sun": {"type": "directional", "direction": [0.4, -1, 0.6], "irradiance": {"type": "rgb", "value": 3.0}},
+            "ground": {"type": "rectangle", "bsdf": _diffuse(_texture(1)),
+                       "to_world": mi.ScalarTransform4f().translate([0, 0, 6]).rotate([1, 0, 0], -90).scale(8)},
+            "a": {"type": "sphere", "center": [-1.1, 0.6, 3.6], "radius": 0.6, "bsdf": _diffuse(_texture(2))},
+            "b": {"type": "sphere", "center": [0.5, 0.5, 5.0], "radius": 0.5, "bsdf": _diffuse([0.8, 0.3, 0.2])},
+            "c": {"type": "sphere", "center": [1.6, 0.7, 7.5], "radius": 0.7, "bsdf": _diffuse([0.2, 0.6, 0.3])}}
+
+
+def cover(w=192, h=108, spp=64):
+    """Spheres on a huge sphere under an environment map, path traced; fov 20 along y, a wide film."""
+    return {"type": "scene", "integrator": {"type": "path", "max_depth": 8},
+            "sensor": _camera([13 * 0.6, 2 * 0.6, 3 * 0.6], [0, 0, 0], 20.0, w, h, spp, fov_axis="y"),
+            "env": _sky_envmap(),
+            "world": {"type": "sphere", "center": [0, -1000, 0], "radius": 1000, "bsdf": _diffuse(_texture(3))},
+            "big": {"type": "sphere", "center": [0, 1, 0], "radius": 1.0, "bsdf": _diffuse([0.4, 0.2, 0.1])},
+            "mirror": {"type": "sphere", "center": [4, 1, 0], "radius": 1.0,
+                       "bsdf": {"type": "roughconductor", "alpha": 0.1}},
+            "glass": {"type": "sphere", "center": [-4, 1, 0], "radius": 1.0, "bsdf": _diffuse(_texture(4))},
+            "small": {"type": "sphere", "center": [2.5, 0.3, 2.0], "radius": 0.3, "bsdf": _diffuse([0.9, 0.9, 0.2])}}
+
+
+def interior(w=128, h=96, spp=64):
+    """A Cornell-box-like room lit by an area light: a cube and a sphere, textured floor and back wall."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    wall = lambda tf, c: {"type": "rectangle", "to_world": tf, "bsdf": _diffuse(c)}  # noqa: E731
+    return {"type": "scene", "integrator": {"type": "path", "max_depth": 6},
+            "sensor": _camera([0, 1, -1.2], [0, 1, 3], 50.0, w, h, spp),
+            "floor": wall(T().translate([0, 0, 1.5]).rotate([1, 0, 0], -90).scale(1.6), _texture(5)),
+            "ceiling": wall(T().translate([0, 2, 1.5]).rotate([1, 0, 0], 90).scale(1.6), [0.7, 0.7, 0.7]),
+            "back": wall(T().translate([0, 1, 3]).rotate([0, 1, 0], 180).scale(1.6), _texture(6)),
+            "left": wall(T().translate([-1.2, 1, 1.5]).rotate([0, 1, 0], 90).scale(1.6), [0.7, 0.15, 0.1]),
+            "right": wall(T().translate([1.2, 1, 1.5]).rotate([0, 1, 0], -90).scale(1.6), [0.1, 0.6, 0.15]),
+            "light": {"type": "rectangle", "to_world": T().translate([0, 1.98, 1.6]).rotate([1, 0, 0], 90).scale(0.35),
+                      "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 12.0}},
+                      "bsdf": _diffuse([0.5, 0.5, 0.5])},
+            "cube": {"type": "cube", "to_world": T().translate([-0.5, 0.35, 2.2]).rotate([0, 1, 0], 25).scale(0.35),
+                     "bsdf": _diffuse([0.8, 0.8, 0.6])},
+            "ball": {"type": "sphere", "center": [0.55, 0.35, 1.6], "radius": 0.35, "bsdf": _diffuse(_texture(7))}}
+
+
+def shapes(w=160, h=120, spp=64, fov=40.0, ply_dir=None):
+    """A cylinder, a smooth-shaded PLY torus, a cube and a textured sphere on a textured ground; direct
+    lighting from a point light and a sky."""
+    import tempfile
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    ply = _torus_ply(f"{ply_dir or tempfile.gettempdir()}/thinlens_suite_torus.ply")
+    return {"type": "scene", "integrator": {"type": "direct"},
+            "sensor": _camera([0, 1.5, -1.0], [0, 0.5, 4], fov, w, h, spp),
+            "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.4}},
+            "lamp": {"type": "point", "position": [1, 4, 0], "intensity": {"type": "rgb", "value": 30.0}},
+            "ground": {"type": "rectangle", "bsdf": _diffuse(_texture(8)),
+                       "to_world": T().translate([0, 0, 5]).rotate([1, 0, 0], -90).scale(7)},
+            "cyl": {"type": "cylinder", "p0": [-1.2, 0, 2.6], "p1": [-1.2, 1.4, 2.6], "radius": 0.3,
+                    "bsdf": _diffuse(_texture(9))},
+            "torus": {"type": "ply", "filename": ply, "bsdf": _diffuse([0.8, 0.5, 0.2]),
+                      "to_world": T().translate([0.4, 0.3, 3.2]).rotate([1, 0, 0], 20)},
+            "cube": {"type": "cube", "to_world": T().translate([1.5, 0.4, 5.0]).rotate([0, 1, 0], 30).scale(0.4),
+                     "bsdf": _diffuse(_texture(10))},
+            "ball": {"type": "sphere", "center": [-0.2, 0.5, 6.0], "radius": 0.5, "bsdf": _diffuse(_texture(11))}}
+
+
+def wide(w=128, h=96, spp=64):
+    """Cubes and spheres seen with a 70-degree fov; direct lighting."""
+    d = shapes(w, h, spp, fov=70.0)
+    for k in ("cyl", "torus"):
+        d.pop(k)
+    return d
+
+
+def plane(w=96, h=72, spp=64):
+    """A single fronto-parallel textured plane: only tan(angle/2)|1 - f/z| is determined."""
+    import mitsuba as mi
+    return {"type": "scene", "integrator": {"type": "direct"},
+            "sensor": _camera([0, 0, 0], [0, 0, 1], 40.0, w, h, spp),
+            "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+            "wall": {"type": "rectangle", "bsdf": _diffuse(_texture(12)),
+                     "to_world": mi.ScalarTransform4f().translate([0, 0, 4]).rotate([0, 1, 0], 180).scale(3)}}
+
+
+@dataclass(frozen=True)
+class Case:
+    """A suite case: a scene builder, its truth, and the status the fit should reach."""
+
+    name: str
+    build: object
+    truth: tuple
+    expect: str = "converged"     # or "undetermined"
+    note: str = ""
+    target_spp: int = 2048
+
+
+CASES = (
+    Case("garden_path", garden, (4.2, 2.5), note="path depth 3, sky + sun"),
+    Case("garden_subtle", garden, (5.3, 0.55), note="blur under 1 px"),
+    Case("garden_front", garden, (1.7, 1.2), note="focus in front of every object"),
+    Case("garden_behind", garden, (31.0, 0.9), note="focus behind every object"),
+    Case("cover_envmap", cover, (10.3, 0.6), note="envmap, path depth 8, fov_y 20, 192x108"),
+    Case("interior_area", interior, (2.6, 4.0), note="area light, path depth 6"),
+    Case("shapes_direct", shapes, (3.1, 3.0), note="cylinder, smooth torus, cube, sphere"),
+    Case("shapes_huge", shapes, (0.9, 20.0), note="blur of tens of px"),
+    Case("wide70", wide, (2.3, 2.2), note="fov 70"),
+    Case("garden_macro", garden, (0.93, 9.0), note="macro: focus 0.93, 9 deg"),
+    Case("pinhole", shapes, (3.3, 0.004), expect="undetermined", note="blur < 0.1 px: angle ~0, focus free"),
+    Case("single_plane", plane, (2.9, 2.6), expect="undetermined", note="one depth"),
+)
+
+
+def case(name: str) -> Case:
+    for c in CASES:
+        if c.name == name:
+            return c
+    raise ValueError(f"case: unknown name {name!r}; expected one of {', '.join(c.name for c in CASES)}")
+
+
+def scene_and_target(c: Case, *, scale: int = 1, spp: int = 64, target_spp=None, seed: int = 1234):
+    """(scene with dr_thinlens, target from Mitsuba's thinlens at the truth, max blur in px) of a case.
+
+    ``scale`` divides the film's size (quick tests).
+    """
+    import mitsuba as mi
+    from .fitting import scene_depths, _max_blur_px
+    from .render import load_scene
+    from .scenes import builtin_twin
+    d = c.build()
+    film = d["sensor"]["film"]
+    film["width"], film["height"] = film["width"] // scale, film["height"] // scale
+    d["sensor"]["sampler"]["sample_count"] = spp
+    scene = load_scene(d, focus_dist=c.truth[0], defocus_angle=c.truth[1])
+    target = np.array(mi.render(builtin_twin(scene), spp=target_spp or c.target_spp, seed=seed), dtype=np.float32)
+    blur = _max_blur_px(scene, c.truth, scene_depths(scene))
+    return scene, target, blur
+
+
+def errors(result, truth):
+    """(relative error, error / stderr) per parameter."""
+    est = (result.focus_dist, result.defocus_angle)
+    se = (result.focus_dist_stderr, result.defocus_angle_stderr)
+    rel = [e / t - 1 for e, t in zip(est, truth)]
+    z = [(e - t) / s if s > 0 and math.isfinite(s) else math.nan for e, t, s in zip(est, truth, se)]
+    return rel, z
+
+
+def verdict(c: Case, result, precision: float) -> str:
+    """The suite's pass rule for one case: 'pass' or why not."""
+    rel, z = errors(result, c.truth)
+    se = (result.focus_dist_stderr / result.focus_dist, result.defocus_angle_stderr / result.defocus_angle)
+    if c.expect == "undetermined":
+        return "pass" if result.status == "undetermined" else f"status {result.status}, expected undetermined"
+    if result.status != "converged":
+        return f"status {result.status}"
+    far = [abs(r) > max(0.005, 3 * abs(r / zz) if zz else 0) for r, zz in zip(rel, z)]
+    if any(abs(zz) > 4 for zz in z):
+        return "converged beyond 4 stderr"
+    if any(far):
+        return "error beyond max(0.5%, 3 stderr)"
+    if any(s > precision for s in se):
+        return "stderr beyond the precision goal"
+    return "pass"
