@@ -105,6 +105,31 @@ def test_sample_direction_inverts_sample_ray():
     assert np.abs(np.array(ds.p) - (np.array(ray.o) - np.array(ray.d) * (1e-2 / np.array(ray.d)[2]))).max() < 1e-4
 
 
+@pytest.mark.parametrize("angle", [4.0, 0.0])
+def test_sample_direction_pdf_zero_off_film_as_builtin(angle):
+    """World points that land off the film (or behind the camera) get pdf 0 and weight 0, as
+    Mitsuba's thinlens (angle 4) and perspective (angle 0, the pinhole) give; elsewhere the
+    pdf and weight agree with the built-in to float32 rounding (measured 2.5e-7 relative)."""
+    sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=4, focus_dist=6.5, defocus_angle=angle)
+    twin = with_sensor(sc, thinlens.scenes.camera_dict(sc, "thinlens" if angle else "perspective"))
+    ours, ref = tl.sensor_of(sc), twin.sensors()[0]
+    rng = np.random.default_rng(0)
+    n = 8192
+    m = np.array(ours.to_world.matrix, dtype=np.float64).reshape(4, 4)
+    pw = rng.uniform([-8, -6, -1], [8, 6, 20], (n, 3)) @ m[:3, :3].T + m[:3, 3]
+    it = dr.zeros(mi.Interaction3f, n)
+    it.p = mi.Point3f(*pw.T.astype(np.float32))
+    smp = mi.Point2f(*rng.random((2, n)).astype(np.float32))
+    (ds1, w1), (ds2, w2) = ours.sample_direction(it, smp), ref.sample_direction(it, smp)
+    p1, p2, w1, w2 = np.array(ds1.pdf), np.array(ds2.pdf), np.array(w1)[0], np.array(w2)[0]
+    # the built-in gives a negative pdf and weight (not 0) where the ray from the lens point
+    # runs backwards (a point just past the near plane, seen from the lens rim): 1 in 8192 here
+    off = ~(p2 > 0)
+    assert 0.3 < off.mean() < 0.9  # the draw has points on and off the film
+    assert np.array_equal(p1 == 0, off) and np.array_equal(w1 == 0, off)
+    assert np.allclose(p1[~off], p2[~off], rtol=1e-5) and np.allclose(w1[~off], w2[~off], rtol=1e-5)
+
+
 def test_parameters_changed_recomputes_radius():
     s = _sensor(focus_dist=2.0, defocus_angle=10.0)
     p = mi.traverse(s)

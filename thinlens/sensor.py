@@ -380,13 +380,15 @@ class DrThinLensSensor(mi.Sensor):
         ds.dist = dist
         ds.n = self.to_world @ mi.Normal3f(0.0, 0.0, 1.0)
         ds.time = it.time
+        # pdf 0 where the point is not seen (off the film, behind, clipped): as Mitsuba's
+        # thinlens and perspective, so that callers that test pdf > 0 skip those samples.
         if self.is_pinhole:
-            ds.pdf = mi.Float(1.0)
+            ds.pdf = dr.select(valid, 1.0, 0.0)
             ds.delta = mi.Bool(True)
         else:
             # area density 1/(pi r^2) on the lens, in solid angle at the reference point
             area = dr.pi * dr.square(self.defocus_radius)
-            ds.pdf = dr.square(dist) / (d_local.z * area)
+            ds.pdf = dr.select(valid, dr.square(dist) / (d_local.z * area), 0.0)
             ds.delta = mi.Bool(False)
         weight = self.importance(d_local) * dr.square(inv_dist)
         return ds, mi.Spectrum(dr.select(valid, weight, 0.0))
