@@ -205,3 +205,65 @@ def test_obj_mesh_silhouettes_match_fd(tmp_path):
     diff, tol = _full_vs_fd(mi.load_dict(d), dict(focus_dist=5.5, defocus_angle=4.0))
     print(f"\nOBJ mesh: worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
     assert np.all(np.abs(diff) <= tol), (diff, tol)
+
+
+def _sky_scene(shapes, spp=64, camera="perspective"):
+    d = {"type": "scene", "integrator": {"type": "direct"},
+         "sensor": {"type": camera, "fov": 40.0,
+                    "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"}},
+                    "sampler": {"type": "independent", "sample_count": spp}},
+         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.2, 0.3, 0.4]}}}
+    d.update(shapes)
+    return d
+
+
+def _twosided(rgb):
+    return {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": rgb}}}
+
+
+def test_cylinder_matches_fd():
+    """Two open cylinders (one affinely scaled, seen into its opening): silhouette lines and rim
+    circles. Measured at 6 seeds x 256 spp: worst |J - FD| = 0.60 x tolerance, the interior term
+    alone 2.25 x, so the bound below (1.0, the tolerance itself) has room for the noise."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    d = _sky_scene({
+        "cyl": {"type": "cylinder", "bsdf": _twosided([0.9, 0.5, 0.1]),
+                "to_world": T().translate([-0.6, -0.3, 5.0]).rotate([1, 0.3, 0], 60).scale([0.5, 0.5, 1.4])},
+        "cyl2": {"type": "cylinder", "p0": [0.8, -0.8, 7.0], "p1": [1.0, 0.9, 8.0], "radius": 0.35,
+                 "bsdf": _twosided([0.1, 0.8, 0.3])}})
+    diff, tol = _full_vs_fd(mi.load_dict(d), dict(focus_dist=5.5, defocus_angle=4.0))
+    print(f"\ncylinders: worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
+    assert np.all(np.abs(diff) <= tol), (diff, tol)
+
+
+def test_untraced_shape_is_warned_not_refused(tmp_path):
+    """A linear curve and an instance of a shape group are not traced by the edge term: the
+    Jacobian is still computed (finite), one warning names both, and the sphere next to them
+    keeps its boundary term (as large as without them, same seed: the curve and instance
+    sit away from the sphere's rim)."""
+    import mitsuba as mi
+    curve = tmp_path / "curve.txt"
+    curve.write_text("1.2 -0.8 6 0.06\n1.3 0 6 0.06\n1.7 0.4 6 0.06\n")
+    sphere = {"type": "sphere", "center": [-0.8, 0.0, 5.0], "radius": 0.6, "bsdf": _twosided([0.9, 0.5, 0.1])}
+    extra = {"crv": {"type": "linearcurve", "filename": str(curve), "bsdf": _twosided([0.1, 0.8, 0.3])},
+             "grp": {"type": "shapegroup", "ball": {"type": "sphere", "radius": 0.3, "bsdf": _twosided([0.2, 0.2, 0.9])}},
+             "inst": {"type": "instance", "shapegroup": {"type": "ref", "id": "grp"},
+                      "to_world": mi.ScalarTransform4f().translate([0.9, 0.8, 8.0])}}
+    lens = dict(focus_dist=5.5, defocus_angle=4.0)
+    # dr_thinlens in the dict: load_scene keeps the scene (re-hosting an instance in a new
+    # scene fails in Mitsuba: its shape group is not among scene.shapes())
+    full = tl.load_scene(mi.load_dict(_sky_scene({"s": sphere, **extra}, spp=16, camera="dr_thinlens")), **lens)
+    alone = tl.load_scene(mi.load_dict(_sky_scene({"s": sphere}, spp=16, camera="dr_thinlens")), **lens)
+    with pytest.warns(E.EdgeFallbackWarning) as rec:
+        img, jac = tl.jacobian(full, spp=16, seed=2, **lens)
+    msgs = [str(w.message) for w in rec if issubclass(w.category, E.EdgeFallbackWarning)]
+    assert len(msgs) == 1 and "LinearCurve 'crv'" in msgs[0] and "Instance 'inst'" in msgs[0], msgs
+    assert np.all(np.isfinite(jac)) and np.abs(jac).max() > 0
+    b_full, b_alone = E.boundary_jacobian(full, spp=4, seed=3), E.boundary_jacobian(alone, spp=4, seed=3)
+    left = np.s_[:, W // 2:]  # the sphere's half of the image (world -x is on the image's right)
+    assert np.abs(b_full[left]).sum() > 0
+    # same samples; only the direct integrator's shadow rays differ (the extra shapes hide a
+    # little of the sky from the sphere): measured ratio 1.003
+    ratio = np.abs(b_full[left]).sum() / np.abs(b_alone[left]).sum()
+    assert abs(ratio - 1) < 0.02, ratio

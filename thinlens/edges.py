@@ -47,12 +47,16 @@ rays), traced with the lens as opaque values: compiled once per film size and
 sample budget, not per lens.
 
 Not handled (documented limits): intersection curves between interpenetrating
-shapes, texture seams of meshes without per-vertex seam splits, shapes other
-than sphere, disk, rectangle and triangle meshes (a ValueError says so).
+shapes, texture seams of meshes without per-vertex seam splits. Shapes other
+than sphere, disk, cylinder (its two silhouette lines and two rim circles),
+rectangle and triangle meshes -- curves, ellipsoids, SDF grids, instances, a
+non-uniformly scaled sphere -- are skipped with an :class:`EdgeFallbackWarning`
+naming them: their outlines get the interior term only.
 """
 from __future__ import annotations
 
 import math
+import warnings
 
 import drjit as dr
 import mitsuba as mi
@@ -101,6 +105,7 @@ class _Curves:
         self.spheres = []   # (centre (3,), radius)
         self.circles = []   # (centre, e1, e2): x(φ) = c + cos φ e1 + sin φ e2
         self.segs = []      # rows: p0, p1, na, nb, always (1 = always a discontinuity candidate)
+        self.cylinders = []  # rows: origin c, linear part A (row-major), A^-1: x = c + A (cos, sin, z)
 
     def add_mesh(self, V: np.ndarray, F: np.ndarray, has_normals: bool, lens_r: float):
         """Edges of a triangle mesh (camera-space vertices V, faces F) that can be discontinuities."""
@@ -156,36 +161,87 @@ class _Curves:
                 self.segs.append(np.concatenate([p0, p1, na, nb, [flag]]))
 
 
-def _scene_curves(scene, w2c: np.ndarray, lens_r: float) -> _Curves:
+class EdgeFallbackWarning(UserWarning):
+    """A shape the boundary term does not trace: its silhouettes get the interior term only."""
+
+
+def _shape_name(sh) -> str:
+    return f"{sh.class_name()} {sh.id()!r}"
+
+
+def _add_sphere(cv: _Curves, sh, w2c) -> bool:
+    m = w2c @ _mat(mi.traverse(sh)["to_world"])
+    radii = np.linalg.norm(m[:3, :3], axis=0)
+    if np.ptp(radii) > 1e-5 * radii.max():
+        return False  # Mitsuba intersects a sphere of one radius: which rim, is not ours to guess
+    cv.spheres.append((m[:3, 3].copy(), float(radii.mean())))
+    return True
+
+
+def _add_disk(cv: _Curves, sh, w2c) -> bool:
+    m = w2c @ _mat(mi.traverse(sh)["to_world"])
+    cv.circles.append((m[:3, 3].copy(), m[:3, 0].copy(), m[:3, 1].copy()))
+    return True
+
+
+def _add_cylinder(cv: _Curves, sh, w2c) -> bool:
+    """Mitsuba's cylinder: x^2 + y^2 = 1, 0 <= z <= 1 in object space, open at both ends
+    (intersected through the inverse of to_world, so any affine map is exact)."""
+    m = w2c @ _mat(mi.traverse(sh)["to_world"])
+    lin = m[:3, :3]
+    if abs(np.linalg.det(lin)) < 1e-12 * max(1.0, float(np.abs(lin).max())) ** 3:
+        return False
+    c = m[:3, 3].copy()
+    cv.cylinders.append(np.concatenate([c, lin.T.ravel(), np.linalg.inv(lin).ravel()]))
+    for z in (0.0, 1.0):  # the two rim circles: borders of the open surface
+        cv.circles.append((c + z * lin[:, 2], lin[:, 0].copy(), lin[:, 1].copy()))
+    return True
+
+
+def _add_rectangle(cv: _Curves, sh, w2c, rects) -> bool:
+    m = w2c @ _mat(mi.traverse(sh)["to_world"])
+    c = _xform(m, np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float))
+    for i in range(4):
+        cv.segs.append(np.concatenate([c[i], c[(i + 1) % 4], np.zeros(6), [1.0]]))
+    rects.append(c)
+    return True
+
+
+def _add_mesh(cv: _Curves, sh, w2c, lens_r) -> bool:
+    V = _np(sh.vertex_positions_buffer()).reshape(-1, 3)
+    F = np.array(sh.faces_buffer(), dtype=np.int64).reshape(-1, 3)
+    if len(F) == 0:
+        return True
+    cv.add_mesh(_xform(w2c, V), F, bool(sh.has_vertex_normals()), lens_r)
+    return True
+
+
+def _scene_curves(scene, w2c: np.ndarray, lens_r: float):
+    """The scene's candidate discontinuity curves and the names of the shapes it could not trace.
+
+    A shape not traced (curves, ellipsoids, SDF grids, instances, a non-uniformly scaled
+    sphere) still occludes and is seen by the radiance rays; only its own outline's
+    boundary term is missing.
+    """
     cv = _Curves()
-    rects = []
+    rects, skipped = [], []
+    T = mi.ShapeType
     for sh in scene.shapes():
         st = sh.shape_type()
-        p = mi.traverse(sh)
-        if st == mi.ShapeType.Sphere:
-            m = w2c @ _mat(p["to_world"])
-            lin = m[:3, :3]
-            radii = np.linalg.norm(lin, axis=0)
-            if np.ptp(radii) > 1e-5 * radii.max():
-                raise ValueError("edges: non-uniformly scaled sphere is not supported")
-            cv.spheres.append((m[:3, 3].copy(), float(radii.mean())))
-        elif st == mi.ShapeType.Disk:
-            m = w2c @ _mat(p["to_world"])
-            cv.circles.append((m[:3, 3].copy(), m[:3, 0].copy(), m[:3, 1].copy()))
-        elif st == mi.ShapeType.Rectangle:
-            m = w2c @ _mat(p["to_world"])
-            c = _xform(m, np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float))
-            for i in range(4):
-                cv.segs.append(np.concatenate([c[i], c[(i + 1) % 4], np.zeros(6), [1.0]]))
-        elif st == mi.ShapeType.Mesh:
-            V = _np(sh.vertex_positions_buffer()).reshape(-1, 3)
-            F = np.array(sh.faces_buffer(), dtype=np.int64).reshape(-1, 3)
-            cv.add_mesh(_xform(w2c, V), F, bool(sh.has_vertex_normals()), lens_r)
+        if st == T.Sphere:
+            ok = _add_sphere(cv, sh, w2c)
+        elif st == T.Disk:
+            ok = _add_disk(cv, sh, w2c)
+        elif st == T.Cylinder:
+            ok = _add_cylinder(cv, sh, w2c)
+        elif st == T.Rectangle:
+            ok = _add_rectangle(cv, sh, w2c, rects)
+        elif st == T.Mesh:
+            ok = _add_mesh(cv, sh, w2c, lens_r)
         else:
-            raise ValueError(f"edges: shape {sh.class_name()} ({st}) is not supported "
-                             "(sphere, disk, rectangle, triangle meshes)")
-        if st == mi.ShapeType.Rectangle:
-            rects.append(c)
+            ok = False
+        if not ok:
+            skipped.append(_shape_name(sh))
     # Where two rectangles cross (a ground meeting a wall), the crossing line is a
     # discontinuity too (fixed in the scene, like an edge).
     for i in range(len(rects)):
@@ -193,7 +249,7 @@ def _scene_curves(scene, w2c: np.ndarray, lens_r: float) -> _Curves:
             seg = _polygon_crossing(rects[i], rects[j])
             if seg is not None:
                 cv.segs.append(np.concatenate([seg[0], seg[1], np.zeros(6), [1.0]]))
-    return cv
+    return cv, skipped
 
 
 def _polygon_crossing(pa: np.ndarray, pb: np.ndarray):
@@ -311,6 +367,8 @@ def _element_table(cv: _Curves, cam: _Camera, K=256, chunk=256):
         phi = 2 * np.pi * qs[:, None]
         x = c + np.cos(phi) * e1 + np.sin(phi) * e2
         elems.append((_CIRCLE, i, 0.0, 1.0, float(_visible_lengths(x[None], cam, closed=True)[0])))
+    for i, C in enumerate(cv.cylinders):
+        elems.append((_CYL, i, 0.0, 1.0, _cylinder_weight(C, cam, qs)))
     # Segments, ``chunk`` at a time: the visible part of each on a dense set of points, then its length.
     dense = np.linspace(0.0, 1.0, 2049)
     lin = np.linspace(0.0, 1.0, K)
@@ -334,6 +392,22 @@ def _element_table(cv: _Curves, cam: _Camera, K=256, chunk=256):
     w = np.array([e[4] for e in elems])
     floor = 1e-3 * max(w.sum(), 1e-12) / len(w)
     return [(k, i, q0, q1, max(wi, floor)) for (k, i, q0, q1, _), wi in zip(elems, w)]
+
+
+def _cylinder_weight(C, cam, qs) -> float:
+    """Mean on-screen length of a cylinder's silhouette lines from the lens centre and four
+    rim points (from the centre alone they vanish when it lies inside the infinite cylinder)."""
+    r = cam.f * cam.t
+    lens = [(0.0, 0.0), (r, 0.0), (-r, 0.0), (0.0, r), (0.0, -r)]
+    total = 0.0
+    for ox, oy in lens:
+        x, _, valid = _cyl_silhouette(list(C), [ox, oy, 0.0], qs, _NP)
+        if not np.any(valid):
+            continue
+        pts = np.stack(np.broadcast_arrays(*x), axis=1)  # (K, 3): line 1 then line 2
+        half = len(qs) // 2
+        total += float(_visible_lengths(np.stack([pts[:half], pts[half:]]), cam, closed=False).sum())
+    return total / len(lens)
 
 
 def _visible_lengths(x, cam, closed):
@@ -377,7 +451,29 @@ def _rim(c, R, o, q, xp):
     return x, dx
 
 
-_SPHERE, _CIRCLE, _SEG = 0, 1, 2
+def _cyl_silhouette(C, o, q, xp):
+    """Silhouette lines of cylinders C (21 columns: c, A by columns, A^-1 row-major) seen from o.
+
+    q in [0, 0.5) walks one line from z = 0 to 1, [0.5, 1) the other. In object space the
+    lines touch the unit circle where p.(ol - p) = 0, ol = A^-1 (o - c): p = ol/r^2 +- sqrt(1 -
+    1/r^2) ol_perp/r (r = |ol.xy|; none when r <= 1, o inside the infinite cylinder). Like a
+    sphere's rim they slide as o moves, along the view ray: the normal velocity is the fixed
+    point's. Returns x, dx/dq (component lists) and the valid mask.
+    """
+    ol = [sum(C[12 + 3 * i + j] * (o[j] - C[j]) for j in range(3)) for i in range(2)]
+    r2 = ol[0] * ol[0] + ol[1] * ol[1]
+    valid = r2 > 1.0 + 1e-9
+    r2s = xp.where(valid, r2, 2.0)
+    sgn = xp.where(q < 0.5, 1.0, -1.0)
+    z = xp.where(q < 0.5, 2.0 * q, 2.0 * q - 1.0)
+    k = sgn * xp.sqrt(1.0 - 1.0 / r2s) / xp.sqrt(r2s)
+    pl = [ol[0] / r2s - k * ol[1], ol[1] / r2s + k * ol[0], z]
+    x = [C[i] + sum(C[3 + 3 * kk + i] * pl[kk] for kk in range(3)) for i in range(3)]
+    dx = [2.0 * C[9 + i] for i in range(3)]
+    return x, dx, valid
+
+
+_SPHERE, _CIRCLE, _SEG, _CYL = 0, 1, 2, 3
 
 
 def _aligned(x: np.ndarray, dtype):
@@ -424,6 +520,7 @@ class _Tables:
         self.spheres = cols([np.concatenate([c, [R]]) for c, R in cv.spheres], 4) if cv.spheres else None
         self.circles = cols([np.concatenate(c) for c in cv.circles], 9) if cv.circles else None
         self.segs = cols(cv.segs, 13) if cv.segs else None
+        self.cylinders = cols(cv.cylinders, 21) if cv.cylinders else None
 
 
 def _edge_points(tabs: _Tables, cam: _Camera, n: int, sampler, perm_seed):
@@ -469,6 +566,12 @@ def _edge_points(tabs: _Tables, cam: _Camera, n: int, sampler, perm_seed):
         cp, sp = dr.cos(2 * math.pi * qloc), dr.sin(2 * math.pi * qloc)
         x, dx = take(sel, [T[j] + cp * T[3 + j] + sp * T[6 + j] for j in range(3)],
                      [2 * math.pi * (cp * T[6 + j] - sp * T[3 + j]) for j in range(3)])
+    if tabs.cylinders is not None:
+        sel = kind == _CYL
+        C = [dr.gather(F, col, idx, sel) for col in tabs.cylinders]
+        xc, dxc, valid = _cyl_silhouette(C, o, qloc, _DR)
+        x, dx = take(sel, xc, dxc)
+        active &= ~sel | valid
     if tabs.segs is not None:
         sel = kind == _SEG
         S = [dr.gather(F, col, idx, sel) for col in tabs.segs]
@@ -555,7 +658,12 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
     if sensor.is_pinhole:  # every lens point is the centre: nothing moves to first order
         return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
     w2c = np.linalg.inv(_mat(sensor.to_world))
-    cv = _scene_curves(scene, w2c, f * cam.t)
+    cv, skipped = _scene_curves(scene, w2c, f * cam.t)
+    if skipped:
+        warnings.warn(f"edges: no boundary term for {', '.join(skipped)} (not traced: only sphere, disk, "
+                      "cylinder, rectangle and triangle-mesh outlines are); the Jacobian has the "
+                      "interior term only for their outlines, biased where they move across pixels",
+                      EdgeFallbackWarning, stacklevel=3)
     elems = _element_table(cv, cam)
     if not elems:
         return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
