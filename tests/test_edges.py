@@ -267,3 +267,109 @@ def test_untraced_shape_is_warned_not_refused(tmp_path):
     # little of the sky from the sphere): measured ratio 1.003
     ratio = np.abs(b_full[left]).sum() / np.abs(b_alone[left]).sum()
     assert abs(ratio - 1) < 0.02, ratio
+
+
+def _cornell(w, h, spp):
+    """A Cornell-like box: rectangles for walls, an area light below the ceiling (seen by the
+    camera), a cube mesh resting on the floor and a sphere touching it; path max_depth 6."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+
+    def dif(rgb):
+        return {"type": "diffuse", "reflectance": {"type": "rgb", "value": rgb}}
+    grey = dif([0.7, 0.7, 0.7])
+    return {"type": "scene", "integrator": {"type": "path", "max_depth": 6},
+            "sensor": {"type": "perspective", "fov": 55.0, "to_world": T().look_at([0, 1, 3.0], [0, 1.05, 0], [0, 1, 0]),
+                       "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
+                       "sampler": {"type": "independent", "sample_count": spp}},
+            "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90), "bsdf": grey},
+            "ceil": {"type": "rectangle", "to_world": T().translate([0, 2, 0]).rotate([1, 0, 0], 90), "bsdf": grey},
+            "back": {"type": "rectangle", "to_world": T().translate([0, 1, -1]), "bsdf": grey},
+            "left": {"type": "rectangle", "to_world": T().translate([-1, 1, 0]).rotate([0, 1, 0], 90), "bsdf": dif([0.7, 0.1, 0.1])},
+            "right": {"type": "rectangle", "to_world": T().translate([1, 1, 0]).rotate([0, 1, 0], -90), "bsdf": dif([0.1, 0.7, 0.1])},
+            "light": {"type": "rectangle", "to_world": T().translate([0, 1.99, 0]).rotate([1, 0, 0], 90).scale(0.3),
+                      "bsdf": dif([0, 0, 0]), "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [15, 15, 15]}}},
+            "cube": {"type": "cube", "to_world": T().translate([0.35, 0.3, -0.2]).rotate([0, 1, 0], 20).scale(0.3), "bsdf": grey},
+            "ball": {"type": "sphere", "center": [-0.4, 0.35, 0.3], "radius": 0.35, "bsdf": grey}}
+
+
+def test_area_lit_interior_is_finite():
+    """Area light seen directly, path tracing, rectangles meeting at the box's corners, a cube on
+    the floor: the Jacobian (interior and boundary term) is finite at several lenses and seeds,
+    its image is render()'s, and the boundary term is not empty (occlusion edges in view)."""
+    import mitsuba as mi
+    sc = tl.load_scene(mi.load_dict(_cornell(W, H, 16)))
+    for f, a, seed in ((2.6, 4.0, 0), (2.6, 4.0, 1), (1.0, 12.0, 2), (6.0, 0.5, 3)):
+        img, jac = tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=16, seed=seed)
+        assert np.all(np.isfinite(jac)) and img.max() > 5.0  # the light (radiance 15) in view; walls stay under 2
+        assert np.abs(img - tl.render(sc, focus_dist=f, defocus_angle=a, spp=16, seed=seed)).max() < 1e-3
+    b = E.boundary_jacobian(sc, spp=2, seed=0, focus_dist=2.6, defocus_angle=4.0)
+    assert np.all(np.isfinite(b)) and np.abs(b).sum() > 0
+
+
+def _icosphere(level):
+    t = (1 + 5 ** 0.5) / 2
+    V = [np.array(v, float) / np.linalg.norm(v) for v in
+         [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
+          [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]]
+    F = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
+         [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11],
+         [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    for _ in range(level):
+        mid, F2 = {}, []
+
+        def m(a, b):
+            k = (min(a, b), max(a, b))
+            if k not in mid:
+                v = V[a] + V[b]
+                V.append(v / np.linalg.norm(v))
+                mid[k] = len(V) - 1
+            return mid[k]
+        for a, b, c in F:
+            ab, bc, ca = m(a, b), m(b, c), m(c, a)
+            F2 += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+        F = F2
+    return np.array(V), np.array(F)
+
+
+def _write_ply(path, V, F):
+    """ASCII PLY with per-vertex normals (a unit sphere's: the positions)."""
+    head = ("ply\nformat ascii 1.0\nelement vertex %d\nproperty float x\nproperty float y\nproperty float z\n"
+            "property float nx\nproperty float ny\nproperty float nz\nelement face %d\n"
+            "property list uchar int vertex_indices\nend_header\n" % (len(V), len(F)))
+    path.write_text(head + "".join("%.7f %.7f %.7f %.7f %.7f %.7f\n" % (*v, *v) for v in V)
+                    + "".join("3 %d %d %d\n" % tuple(f) for f in F))
+
+
+def test_smooth_mesh_has_no_crease_term(tmp_path):
+    """A smooth-shaded icosphere PLY (vertex normals) under a sun: its edges are candidates only
+    where they are silhouettes from the sample's lens point, so the boundary term inside its
+    outline (pixels 3 px or more from the rim) is exactly 0, while the same mesh loaded with
+    face_normals (flat: every crease a radiance jump under the sun) has one there. The Jacobian
+    is finite. (Its rim term is biased by the shading terminator: docs/edges.md, Limits.)"""
+    import mitsuba as mi
+    from scipy.ndimage import binary_erosion
+    V, F = _icosphere(3)
+    ply = tmp_path / "ico.ply"
+    _write_ply(ply, V, F)
+    lens = dict(focus_dist=5.5, defocus_angle=4.0)
+
+    def scene(flat):
+        d = _sky_scene({"ball": {"type": "ply", "filename": str(ply), "face_normals": flat,
+                                 "to_world": mi.ScalarTransform4f().translate([0.0, 0.0, 5.0]).scale(0.9),
+                                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.9, 0.5, 0.1]}}},
+                        "sun": {"type": "directional", "direction": [0.4, -0.6, 1.0],
+                                "irradiance": {"type": "rgb", "value": [3.0, 3.0, 3.0]}}}, spp=16)
+        return tl.load_scene(mi.load_dict(d), **lens)
+    smooth, flat = scene(False), scene(True)
+    assert smooth.shapes()[0].has_vertex_normals()
+    sky = np.array([0.2, 0.3, 0.4])
+    pin = tl.render(smooth, focus_dist=5.5, defocus_angle=0.0, spp=16)
+    inside = binary_erosion(np.abs(pin - sky).max(-1) > 1e-4, iterations=3)
+    assert inside.sum() > 50
+    _, jac = tl.jacobian(smooth, spp=16, seed=1, **lens)
+    assert np.all(np.isfinite(jac))
+    b_smooth = E.boundary_jacobian(smooth, spp=8, seed=1)
+    b_flat = E.boundary_jacobian(flat, spp=8, seed=1)
+    assert np.abs(b_smooth[~inside]).sum() > 0 and np.abs(b_flat[inside]).sum() > 0
+    assert not np.any(b_smooth[inside])
