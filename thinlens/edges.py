@@ -139,26 +139,32 @@ class _Curves:
             vol = np.sum(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])))
             if vol < 0:
                 fn = -fn
-        for g0, c in zip(first, count):
-            p0, p1 = Vw[e[g0, 0]], Vw[e[g0, 1]]
-            if c != 2:  # boundary edge (or non-manifold): always a candidate
-                self.segs.append(np.concatenate([p0, p1, np.zeros(6), [1.0]]))
-                continue
-            na, nb = fn[fid[g0]], fn[fid[g0 + 1]]
-            seam = np.any(eo[g0] != eo[g0 + 1])
-            flat = float(np.dot(na, nb)) > 1.0 - 1e-6
-            if flat and not seam:
-                continue  # interior of a planar patch: nothing there
-            # can the two faces face opposite ways from some lens point? (n·(x - o), |o| <= lens_r)
-            sa, sb = float(np.dot(na, p0)), float(np.dot(nb, p0))
-            ra, rb = lens_r * np.hypot(na[0], na[1]), lens_r * np.hypot(nb[0], nb[1])
-            maybe_sil = not ((sa - ra > 0 and sb - rb > 0) or (sa + ra < 0 and sb + rb < 0))
-            always = seam or (not has_normals and not flat)
-            if always or maybe_sil:
-                # flag: 0 = only where a silhouette from o, 1 = always, 2 = unless hidden
-                # (both faces away from o, closed mesh)
-                flag = (2.0 if closed else 1.0) if always else 0.0
-                self.segs.append(np.concatenate([p0, p1, na, nb, [flag]]))
+        self.segs.extend(_mesh_edge_rows(Vw, e, eo, fid, fn, first, count, has_normals, closed, lens_r))
+
+
+def _mesh_edge_rows(Vw, e, eo, fid, fn, first, count, has_normals, closed, lens_r):
+    """Seg-table rows (p0, p1, na, nb, flag) of a mesh's candidate edges, one per welded edge group
+    (vectorised over the edges: a Python loop cost ~1 s per 20k triangles).
+
+    flag: 0 = a candidate only where a silhouette from o, 1 = always, 2 = unless hidden (both
+    faces away from o, closed mesh). Boundary (or non-manifold) edges: always.
+    """
+    p0, p1 = Vw[e[first, 0]], Vw[e[first, 1]]
+    second = np.minimum(first + 1, len(e) - 1)
+    boundary = count != 2
+    na, nb = fn[fid[first]], fn[fid[second]]
+    seam = np.any(eo[first] != eo[second], axis=1)
+    flat = np.einsum("ij,ij->i", na, nb) > 1.0 - 1e-6
+    # can the two faces face opposite ways from some lens point? (n·(x - o), |o| <= lens_r)
+    sa, sb = np.einsum("ij,ij->i", na, p0), np.einsum("ij,ij->i", nb, p0)
+    ra, rb = lens_r * np.hypot(na[:, 0], na[:, 1]), lens_r * np.hypot(nb[:, 0], nb[:, 1])
+    maybe_sil = ~(((sa - ra > 0) & (sb - rb > 0)) | ((sa + ra < 0) & (sb + rb < 0)))
+    always = seam | (not has_normals) & ~flat
+    keep = boundary | (~(flat & ~seam) & (always | maybe_sil))  # a flat patch's inside: nothing
+    flag = np.where(boundary, 1.0, np.where(always, 2.0 if closed else 1.0, 0.0))
+    normals = np.where(boundary[:, None], 0.0, np.concatenate([na, nb], axis=1))
+    rows = np.concatenate([p0, p1, normals, flag[:, None]], axis=1)[keep]
+    return list(rows)
 
 
 class EdgeFallbackWarning(UserWarning):
