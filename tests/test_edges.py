@@ -205,3 +205,171 @@ def test_obj_mesh_silhouettes_match_fd(tmp_path):
     diff, tol = _full_vs_fd(mi.load_dict(d), dict(focus_dist=5.5, defocus_angle=4.0))
     print(f"\nOBJ mesh: worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
     assert np.all(np.abs(diff) <= tol), (diff, tol)
+
+
+def _sky_scene(shapes, spp=64, camera="perspective"):
+    d = {"type": "scene", "integrator": {"type": "direct"},
+         "sensor": {"type": camera, "fov": 40.0,
+                    "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"}},
+                    "sampler": {"type": "independent", "sample_count": spp}},
+         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.2, 0.3, 0.4]}}}
+    d.update(shapes)
+    return d
+
+
+def _twosided(rgb):
+    return {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": rgb}}}
+
+
+def test_cylinder_matches_fd():
+    """Two open cylinders (one affinely scaled, seen into its opening): silhouette lines and rim
+    circles. Measured at 6 seeds x 256 spp: worst |J - FD| = 0.60 x tolerance, the interior term
+    alone 2.25 x, so the bound below (1.0, the tolerance itself) has room for the noise."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    d = _sky_scene({
+        "cyl": {"type": "cylinder", "bsdf": _twosided([0.9, 0.5, 0.1]),
+                "to_world": T().translate([-0.6, -0.3, 5.0]).rotate([1, 0.3, 0], 60).scale([0.5, 0.5, 1.4])},
+        "cyl2": {"type": "cylinder", "p0": [0.8, -0.8, 7.0], "p1": [1.0, 0.9, 8.0], "radius": 0.35,
+                 "bsdf": _twosided([0.1, 0.8, 0.3])}})
+    diff, tol = _full_vs_fd(mi.load_dict(d), dict(focus_dist=5.5, defocus_angle=4.0))
+    print(f"\ncylinders: worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
+    assert np.all(np.abs(diff) <= tol), (diff, tol)
+
+
+def test_untraced_shape_is_warned_not_refused(tmp_path):
+    """A linear curve and an instance of a shape group are not traced by the edge term: the
+    Jacobian is still computed (finite), one warning names both, and the sphere next to them
+    keeps its boundary term (as large as without them, same seed: the curve and instance
+    sit away from the sphere's rim)."""
+    import mitsuba as mi
+    curve = tmp_path / "curve.txt"
+    curve.write_text("1.2 -0.8 6 0.06\n1.3 0 6 0.06\n1.7 0.4 6 0.06\n")
+    sphere = {"type": "sphere", "center": [-0.8, 0.0, 5.0], "radius": 0.6, "bsdf": _twosided([0.9, 0.5, 0.1])}
+    extra = {"crv": {"type": "linearcurve", "filename": str(curve), "bsdf": _twosided([0.1, 0.8, 0.3])},
+             "grp": {"type": "shapegroup", "ball": {"type": "sphere", "radius": 0.3, "bsdf": _twosided([0.2, 0.2, 0.9])}},
+             "inst": {"type": "instance", "shapegroup": {"type": "ref", "id": "grp"},
+                      "to_world": mi.ScalarTransform4f().translate([0.9, 0.8, 8.0])}}
+    lens = dict(focus_dist=5.5, defocus_angle=4.0)
+    # dr_thinlens in the dict: load_scene keeps the scene (re-hosting an instance in a new
+    # scene fails in Mitsuba: its shape group is not among scene.shapes())
+    full = tl.load_scene(mi.load_dict(_sky_scene({"s": sphere, **extra}, spp=16, camera="dr_thinlens")), **lens)
+    alone = tl.load_scene(mi.load_dict(_sky_scene({"s": sphere}, spp=16, camera="dr_thinlens")), **lens)
+    with pytest.warns(E.EdgeFallbackWarning) as rec:
+        img, jac = tl.jacobian(full, spp=16, seed=2, **lens)
+    msgs = [str(w.message) for w in rec if issubclass(w.category, E.EdgeFallbackWarning)]
+    assert len(msgs) == 1 and "LinearCurve 'crv'" in msgs[0] and "Instance 'inst'" in msgs[0], msgs
+    assert np.all(np.isfinite(jac)) and np.abs(jac).max() > 0
+    b_full, b_alone = E.boundary_jacobian(full, spp=4, seed=3), E.boundary_jacobian(alone, spp=4, seed=3)
+    left = np.s_[:, W // 2:]  # the sphere's half of the image (world -x is on the image's right)
+    assert np.abs(b_full[left]).sum() > 0
+    # same samples; only the direct integrator's shadow rays differ (the extra shapes hide a
+    # little of the sky from the sphere): measured ratio 1.003
+    ratio = np.abs(b_full[left]).sum() / np.abs(b_alone[left]).sum()
+    assert abs(ratio - 1) < 0.02, ratio
+
+
+def _cornell(w, h, spp):
+    """A Cornell-like box: rectangles for walls, an area light below the ceiling (seen by the
+    camera), a cube mesh resting on the floor and a sphere touching it; path max_depth 6."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+
+    def dif(rgb):
+        return {"type": "diffuse", "reflectance": {"type": "rgb", "value": rgb}}
+    grey = dif([0.7, 0.7, 0.7])
+    return {"type": "scene", "integrator": {"type": "path", "max_depth": 6},
+            "sensor": {"type": "perspective", "fov": 55.0, "to_world": T().look_at([0, 1, 3.0], [0, 1.05, 0], [0, 1, 0]),
+                       "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
+                       "sampler": {"type": "independent", "sample_count": spp}},
+            "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90), "bsdf": grey},
+            "ceil": {"type": "rectangle", "to_world": T().translate([0, 2, 0]).rotate([1, 0, 0], 90), "bsdf": grey},
+            "back": {"type": "rectangle", "to_world": T().translate([0, 1, -1]), "bsdf": grey},
+            "left": {"type": "rectangle", "to_world": T().translate([-1, 1, 0]).rotate([0, 1, 0], 90), "bsdf": dif([0.7, 0.1, 0.1])},
+            "right": {"type": "rectangle", "to_world": T().translate([1, 1, 0]).rotate([0, 1, 0], -90), "bsdf": dif([0.1, 0.7, 0.1])},
+            "light": {"type": "rectangle", "to_world": T().translate([0, 1.99, 0]).rotate([1, 0, 0], 90).scale(0.3),
+                      "bsdf": dif([0, 0, 0]), "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [15, 15, 15]}}},
+            "cube": {"type": "cube", "to_world": T().translate([0.35, 0.3, -0.2]).rotate([0, 1, 0], 20).scale(0.3), "bsdf": grey},
+            "ball": {"type": "sphere", "center": [-0.4, 0.35, 0.3], "radius": 0.35, "bsdf": grey}}
+
+
+def test_area_lit_interior_is_finite():
+    """Area light seen directly, path tracing, rectangles meeting at the box's corners, a cube on
+    the floor: the Jacobian (interior and boundary term) is finite at several lenses and seeds,
+    its image is render()'s, and the boundary term is not empty (occlusion edges in view)."""
+    import mitsuba as mi
+    sc = tl.load_scene(mi.load_dict(_cornell(W, H, 16)))
+    for f, a, seed in ((2.6, 4.0, 0), (2.6, 4.0, 1), (1.0, 12.0, 2), (6.0, 0.5, 3)):
+        img, jac = tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=16, seed=seed)
+        assert np.all(np.isfinite(jac)) and img.max() > 5.0  # the light (radiance 15) in view; walls stay under 2
+        assert np.abs(img - tl.render(sc, focus_dist=f, defocus_angle=a, spp=16, seed=seed)).max() < 1e-3
+    b = E.boundary_jacobian(sc, spp=2, seed=0, focus_dist=2.6, defocus_angle=4.0)
+    assert np.all(np.isfinite(b)) and np.abs(b).sum() > 0
+
+
+def _icosphere(level):
+    t = (1 + 5 ** 0.5) / 2
+    V = [np.array(v, float) / np.linalg.norm(v) for v in
+         [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
+          [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]]
+    F = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
+         [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11],
+         [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    for _ in range(level):
+        mid, F2 = {}, []
+
+        def m(a, b):
+            k = (min(a, b), max(a, b))
+            if k not in mid:
+                v = V[a] + V[b]
+                V.append(v / np.linalg.norm(v))
+                mid[k] = len(V) - 1
+            return mid[k]
+        for a, b, c in F:
+            ab, bc, ca = m(a, b), m(b, c), m(c, a)
+            F2 += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+        F = F2
+    return np.array(V), np.array(F)
+
+
+def _write_ply(path, V, F):
+    """ASCII PLY with per-vertex normals (a unit sphere's: the positions)."""
+    head = ("ply\nformat ascii 1.0\nelement vertex %d\nproperty float x\nproperty float y\nproperty float z\n"
+            "property float nx\nproperty float ny\nproperty float nz\nelement face %d\n"
+            "property list uchar int vertex_indices\nend_header\n" % (len(V), len(F)))
+    path.write_text(head + "".join("%.7f %.7f %.7f %.7f %.7f %.7f\n" % (*v, *v) for v in V)
+                    + "".join("3 %d %d %d\n" % tuple(f) for f in F))
+
+
+def test_smooth_mesh_has_no_crease_term(tmp_path):
+    """A smooth-shaded icosphere PLY (vertex normals) under a sun: its edges are candidates only
+    where they are silhouettes from the sample's lens point, so the boundary term inside its
+    outline (pixels 3 px or more from the rim) is exactly 0, while the same mesh loaded with
+    face_normals (flat: every crease a radiance jump under the sun) has one there. The Jacobian
+    is finite. (Its rim term is biased by the shading terminator: docs/edges.md, Limits.)"""
+    import mitsuba as mi
+    from scipy.ndimage import binary_erosion
+    V, F = _icosphere(3)
+    ply = tmp_path / "ico.ply"
+    _write_ply(ply, V, F)
+    lens = dict(focus_dist=5.5, defocus_angle=4.0)
+
+    def scene(flat):
+        d = _sky_scene({"ball": {"type": "ply", "filename": str(ply), "face_normals": flat,
+                                 "to_world": mi.ScalarTransform4f().translate([0.0, 0.0, 5.0]).scale(0.9),
+                                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.9, 0.5, 0.1]}}},
+                        "sun": {"type": "directional", "direction": [0.4, -0.6, 1.0],
+                                "irradiance": {"type": "rgb", "value": [3.0, 3.0, 3.0]}}}, spp=16)
+        return tl.load_scene(mi.load_dict(d), **lens)
+    smooth, flat = scene(False), scene(True)
+    assert smooth.shapes()[0].has_vertex_normals()
+    sky = np.array([0.2, 0.3, 0.4])
+    pin = tl.render(smooth, focus_dist=5.5, defocus_angle=0.0, spp=16)
+    inside = binary_erosion(np.abs(pin - sky).max(-1) > 1e-4, iterations=3)
+    assert inside.sum() > 50
+    _, jac = tl.jacobian(smooth, spp=16, seed=1, **lens)
+    assert np.all(np.isfinite(jac))
+    b_smooth = E.boundary_jacobian(smooth, spp=8, seed=1)
+    b_flat = E.boundary_jacobian(flat, spp=8, seed=1)
+    assert np.abs(b_smooth[~inside]).sum() > 0 and np.abs(b_flat[inside]).sum() > 0
+    assert not np.any(b_smooth[inside])
