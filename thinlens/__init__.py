@@ -31,10 +31,12 @@ _auto_variant()  # dr_thinlens subclasses the active variant's mi.Sensor
 
 from .imageio import read_image, write_exr  # noqa: E402
 from .render import (builtin_thinlens_params, film_size, get_lens, jacobian,  # noqa: E402
-                     lens_from_builtin, load_scene, render, render_lenses, render_progressive, sensor_of, set_lens)
+                     lens_from_builtin, load_scene, render, render_lenses, render_progressive, render_windows, sensor_of,
+                     set_lens, RenderError)
 from .sensor import defocus_radius  # noqa: E402
 
-_LAZY = {"fit": "fitting", "FitResult": "fitting", "SOLVERS": "fitting", "lens_image": "bridge"}
+_LAZY = {"fit": "fitting", "FitResult": "fitting", "FitConfig": "fitting", "SOLVERS": "fitting", "STATUSES": "fitting",
+         "SearchConfig": "search", "lens_image": "bridge"}
 
 
 def __getattr__(name):

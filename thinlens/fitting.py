@@ -13,36 +13,28 @@ The data's way through :func:`fit`:
    ``v = log tan(defocus_angle / 2)``; every (s > 0, v) is a valid lens, so
    the bounds focus_dist > 0 and 0 < defocus_angle < 180 hold by
    construction. Results are reported in world units and degrees.
-4. **Blind start** (no ``init``). A grid over the scene's depth range (from
-   pinhole rays) and over tan(angle/2) from 0.15 pixel to 0.9 (84 degrees),
-   at reduced resolution and spp, scored by plain L2 with common random
-   numbers. The resolution is the finest at which the grid's renders draw
-   at most the samples of one final render (GRID_BUDGET; at most 64 pixels
-   wide where that is finer): a faint blur needs the pixels, and the user's
-   spp says what the scene's noise needs. The grid's images are rendered in
-   one launch (:func:`thinlens.render.render_lenses`), with the common random
-   numbers of one seed. Up to three starts go on: the best
-   points of focus rows apart (the twin solution on the other side of the
-   nearer depth is among them).
-5. **Coarse refinement**: each candidate by the chosen solver at the coarse
-   level (a few cheap iterations: only the basin matters there); candidates
-   that end near each other with no loss barrier between are merged.
-6. **Unbiased refinement** at full resolution: Newton's method
+4. **Global stage** (no ``init``; :mod:`thinlens.search`): a grid of lenses
+   scored on full-resolution windows of the target where it has structure,
+   by the noise-corrected loss of two independent renders (whose
+   expectation has no variance term: the render's noise cannot prefer the
+   smallest blur); lenses within noise of the best beyond its neighbours are
+   raced at more samples; a local zoom around each start.
+5. **Unbiased refinement** at full resolution: Newton's method
    (``optimistix.Newton``) on the estimating equation of two independent
-   renders (below), first at spp/4 for every surviving candidate (one whose
-   Newton model cannot reach the best loss so far is dropped at its first
-   evaluation; of the rest the better by the noise-corrected loss is kept,
-   with a warning when the runner-up is within noise: the stages' last
-   evaluations, at seeds they share, decide when they are clear, fresh
-   renders otherwise), then at the final spp with fresh seeds. The
-   first ends at its first step that moves both parameters by less than
-   REFINE_STEP of their Monte Carlo standard errors (:func:`_noise_covariance`:
-   far from the root the sandwich's also carry the misfit), taking the point
-   that step reaches: the statistical precision, not a float tolerance,
-   decides when to stop. The final stage starts within a few standard errors
-   of its root and ends at its first Newton step shorter than ONE_STEP
-   standard errors: the point that step reaches is the result (the one-step
-   estimator), not evaluated again.
+   renders (below), first at spp/4 for every start (one whose Newton model
+   cannot reach the best loss so far is dropped at its first evaluation; of
+   the rest the better by the noise-corrected loss is kept, with a warning
+   when the runner-up is within noise), ending at its first step shorter
+   than ``FitConfig.refine_step`` Monte Carlo standard errors
+   (:func:`_noise_covariance`).
+6. **Final stage** at the fit's spp with fresh seeds, ending at its first
+   Newton step shorter than ``FitConfig.one_step`` standard errors (the
+   point that step reaches is the result: the one-step estimator); then at
+   more spp while the stderrs miss ``precision`` (their Monte Carlo part
+   falls as 1/spp, the target's own does not), up to ``max_spp``. The
+   estimate must fit better than the no-blur image by ``corner_z`` standard
+   errors, or the status is ``undetermined``: the no-blur corner is a
+   stationary point where Newton "converges" whatever the data say.
 7. **Exposure.** With ``exposure="fit"`` (the default) every comparison of
    render and target first scales the render by one gain per channel
    (:func:`gains`: the ratio of sums for one render, least squares with a

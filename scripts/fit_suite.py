@@ -1,0 +1,86 @@
+#!/usr/bin/env python3
+"""The fit suite: blind fits on scenes unlike the bundled examples (``thinlens.suite``), with a pass rule.
+
+    python scripts/fit_suite.py --out DIR [--cases a,b,...] [--scale K] [--target-spp N]
+                                [--precision P] [--seed S]
+
+Each case's target is Mitsuba's ``thinlens`` at the truth (``--target-spp``,
+default the case's 2048); the fit starts blind at the scene's 64 spp. Writes
+DIR/suite.csv and DIR/suite.md: error, stderr, error/stderr, status,
+render-equivalents (seconds over one render at 64 spp, timed in the same
+process) and seconds per case, and the verdict of the pass rule: within
+max(0.5%, 3 stderr) of the truth, status ``converged`` and stderrs within the
+precision goal, or ``undetermined`` where the case expects it; never
+``converged`` beyond 4 stderr. Exits 1 if a case fails the rule.
+"""
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+
+def _re_seconds(scene) -> float:
+    """Seconds of one render at the scene's spp (the render-equivalent), warm: the best of three."""
+    import thinlens as tl
+    tl.render(scene, seed=1)
+    times = []
+    for k in range(3):
+        t = time.perf_counter()
+        tl.render(scene, seed=2 + k)
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
+    ap.add_argument("--scale", type=int, default=1, help="divide every film's size by this (quick runs)")
+    ap.add_argument("--target-spp", type=int, default=None)
+    ap.add_argument("--precision", type=float, default=0.005)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    import thinlens as tl
+    from thinlens import suite
+    cases = [suite.case(n) for n in args.cases.split(",")] if args.cases else list(suite.CASES)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for c in cases:
+        scene, target, blur = suite.scene_and_target(c, scale=args.scale, target_spp=args.target_spp)
+        re_s = _re_seconds(scene)
+        t = time.perf_counter()
+        try:
+            r = tl.fit(scene, target, precision=args.precision, seed=args.seed, progress=False)
+        except Exception as e:  # recorded, the suite goes on
+            rows.append(dict(case=c.name, note=c.note, blur_px=f"{blur:.2f}", status="error", verdict=str(e)[:120]))
+            print(c.name, "error:", e, flush=True)
+            continue
+        sec = time.perf_counter() - t
+        rel, z = suite.errors(r, c.truth)
+        row = dict(case=c.name, note=c.note, truth=f"({c.truth[0]:g}, {c.truth[1]:g})", blur_px=f"{blur:.2f}",
+                   focus_err=f"{100 * rel[0]:+.2f}%", angle_err=f"{100 * rel[1]:+.2f}%",
+                   focus_se=f"{100 * r.focus_dist_stderr / r.focus_dist:.2f}%",
+                   angle_se=f"{100 * r.defocus_angle_stderr / r.defocus_angle:.2f}%",
+                   focus_z=f"{z[0]:+.1f}", angle_z=f"{z[1]:+.1f}", status=r.status, spp=r.spp,
+                   RE=f"{sec / re_s:.1f}", seconds=f"{sec:.1f}", verdict=suite.verdict(c, r, args.precision))
+        rows.append(row)
+        print(" ".join(f"{k}={v}" for k, v in row.items()), flush=True)
+    keys = ["case", "note", "truth", "blur_px", "focus_err", "angle_err", "focus_se", "angle_se", "focus_z",
+            "angle_z", "status", "spp", "RE", "seconds", "verdict"]
+    with open(out / "suite.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, keys, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(str(r.get(k, "")) for k in keys) + " |" for r in rows]
+    (out / "suite.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    failed = [r["case"] for r in rows if r["verdict"] != "pass"]
+    print(f"{len(rows) - len(failed)} passed, {len(failed)} failed" + (f": {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
