@@ -3,14 +3,18 @@
 
     python scripts/fit_focus.py SCENE TARGET [--init F,A] [--spp N] [--solver S]
                                 [--json OUT.json] [--plot OUT.png] [--seed S] [--no-edges]
+                                [--report mitsuba|blender|pbrt|physical [--lens-mm MM] [--sensor-width-mm MM]]
 
 SCENE: Mitsuba XML whose first sensor is perspective, thinlens or dr_thinlens
 (geometry, materials, lights, pose and fov known; its lens values are ignored).
 TARGET: the image (EXR linear; PNG/JPEG decoded from sRGB) at the film's size.
 Prints estimates ± stderr, whether it converged, renders and seconds; the JSON
 holds the FitResult fields; the plot shows loss against iteration and time,
-the parameter path, and target | fit | residual. Bad input: one line, exit 2,
-nothing written.
+the parameter path, and target | fit | residual. ``--report TERMS`` also
+prints the estimate and its stderr in a renderer's own terms
+(thinlens.lensterms: Mitsuba thinlens, Blender/Cycles, pbrt-v4, a physical
+camera; Blender and physical need --lens-mm) and adds them to the JSON under
+"report". Bad input: one line, exit 2, nothing written.
 """
 import argparse
 import sys
@@ -31,6 +35,12 @@ def main(argv=None):
     ap.add_argument("--json", default=None, help="write the FitResult here")
     ap.add_argument("--plot", default=None, help="write a figure here (PNG)")
     ap.add_argument("--no-edges", action="store_true", help="interior derivatives only (for comparison)")
+    ap.add_argument("--report", default=None, metavar="TERMS",
+                    help="also give the lens in mitsuba, blender, pbrt or physical terms (stderr by the delta method)")
+    ap.add_argument("--lens-mm", type=float, default=None,
+                    help="focal length in mm (Blender camera.lens; the physical camera's F): --report blender|physical")
+    ap.add_argument("--sensor-width-mm", type=float, default=None,
+                    help="sensor width in mm (Blender camera.sensor_width): adds the field of view to the report")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("-D", dest="defines", action="append", default=[], metavar="NAME=VALUE",
                     help="set a $NAME parameter of the scene's XML (e.g. -D width=128), as Mitsuba's -D")
@@ -41,6 +51,17 @@ def main(argv=None):
     for opt in (args.json, args.plot):
         if opt and not Path(opt).parent.exists():
             raise UsageError(f"output {opt!r}: directory {str(Path(opt).parent)!r} does not exist")
+
+    from thinlens import lensterms
+    camera = None
+    if args.report is not None:
+        if args.report not in lensterms.TERMS:
+            raise UsageError(f"--report: unknown value {args.report!r}; expected one of {', '.join(lensterms.TERMS)}")
+        if args.report in ("blender", "physical") and args.lens_mm is None:
+            raise UsageError(f"--report {args.report} needs --lens-mm (the camera's focal length in mm)")
+        camera = lensterms.Camera(lens_mm=args.lens_mm, sensor_width_mm=args.sensor_width_mm)
+    elif args.lens_mm is not None or args.sensor_width_mm is not None:
+        raise UsageError("--lens-mm/--sensor-width-mm go with --report blender|physical")
 
     import thinlens as tl
     from thinlens.fitting import EXPOSURES, SOLVERS, _check_init
@@ -57,12 +78,49 @@ def main(argv=None):
     result = tl.fit(scene, target, init=init, spp=args.spp, solver=args.solver, seed=args.seed,
                     exposure=args.exposure, progress=not args.quiet, **kw)
     print(result.summary())
+    out = result.to_dict()
+    if args.report is not None:
+        rep = lensterms.report(result.focus_dist, result.defocus_angle, result_covariance(result),
+                               terms=args.report, camera=camera)
+        print(f"{args.report}: {rep['text']}")
+        out["report"] = rep
     if args.json:
-        result.to_json(args.json)
+        write_json(out, args.json)
     if args.plot:
         from thinlens.plots import plot_fit
         plot_fit(scene, target, result, args.plot, exposure=args.exposure)
     return 0 if result.converged else 1
+
+
+def result_covariance(result):
+    """The fit's 2x2 covariance of (focus_dist, defocus_angle): its own if it has one, else diag(stderr^2).
+
+    FitResult (today) carries standard errors only, so the correlation is then
+    taken as 0; the stderr of a quantity that depends on both (an f-number)
+    misses the cross term.
+    """
+    import numpy as np
+    cov = getattr(result, "covariance", None)
+    if cov is not None:
+        return np.asarray(cov, dtype=np.float64)
+    se = np.array([result.focus_dist_stderr, result.defocus_angle_stderr], dtype=np.float64)
+    return np.diag(se * se) if np.all(np.isfinite(se)) else None
+
+
+def write_json(obj, path):
+    """Write ``obj`` as JSON atomically (a temporary file in the same directory, then os.replace)."""
+    import json
+    import os
+    import tempfile
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(obj, fh, indent=1)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
 
 
 if __name__ == "__main__":

@@ -33,12 +33,21 @@ def target(tmp_path_factory):
 def test_fit_cli_writes_json_and_plot(target, tmp_path):
     path, _ = target
     out, plot = tmp_path / "r.json", tmp_path / "r.png"
-    r = run(SCENE, path, *SMALL, "--init", "4.3,2.7", "--spp", 8, "--json", out, "--plot", plot, "--quiet")
+    r = run(SCENE, path, *SMALL, "--init", "4.3,2.7", "--spp", 8, "--json", out, "--plot", plot, "--quiet",
+            "--report", "blender", "--lens-mm", 50, "--sensor-width-mm", 36)
     assert r.returncode in (0, 1), r.stderr  # 1 = did not converge (reported, not an error)
     assert "focus_dist" in r.stdout and "±" in r.stdout and "renders" in r.stdout
     d = json.loads(out.read_text())
     assert list(d) == ["focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "converged",
-                       "message", "warnings", "history", "renders", "wall_time_s"]
+                       "message", "warnings", "history", "renders", "wall_time_s", "report"]
+    # the report is lensterms.report of the estimate (covariance diag(stderr^2): FitResult has no correlation)
+    from thinlens import lensterms
+    rep = d["report"]
+    want = lensterms.report(d["focus_dist"], d["defocus_angle"],
+                            np.diag([d["focus_dist_stderr"] ** 2, d["defocus_angle_stderr"] ** 2]),
+                            terms="blender", lens_mm=50, sensor_width_mm=36)
+    assert rep["values"] == pytest.approx(want["values"]) and rep["stderr"] == pytest.approx(want["stderr"])
+    assert f"blender: {want['text']}" in r.stdout and rep["text"].startswith("f/")
     assert plot.stat().st_size > 10_000
 
 
@@ -90,6 +99,14 @@ def test_unknown_solver(target, tmp_path):
 
 def test_unknown_exposure(target, tmp_path):
     assert "--exposure" in bad(tmp_path, target[0], "--exposure", "auto")
+
+
+@pytest.mark.parametrize("extra, word", [(["--report", "arnold"], "--report"),
+                                         (["--report", "blender"], "--lens-mm"),
+                                         (["--report", "physical", "--lens-mm", "-5"], "lens_mm"),
+                                         (["--lens-mm", "50"], "--report")])
+def test_bad_report(target, tmp_path, extra, word):
+    assert word in bad(tmp_path, target[0], *extra)
 
 
 def test_unreadable_files(target, tmp_path):

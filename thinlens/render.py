@@ -15,9 +15,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import backend, scenes
+from . import backend, lensterms, scenes
 from . import sensor as _sensor
-from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist, defocus_radius
+from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist
 
 
 def is_dr_thinlens(s) -> bool:
@@ -28,17 +28,14 @@ PARAMS = ("focus_dist", "defocus_angle")
 
 def builtin_thinlens_params(focus_dist: float, defocus_angle: float) -> dict:
     """Mitsuba ``thinlens`` parameters giving the same camera as dr_thinlens(focus_dist, defocus_angle)."""
-    return dict(focus_distance=check_focus_dist(focus_dist),
-                aperture_radius=defocus_radius(focus_dist, defocus_angle))
+    check_focus_dist(focus_dist), check_defocus_angle(defocus_angle)
+    return lensterms.mitsuba_params(focus_dist, defocus_angle)
 
 
 def lens_from_builtin(focus_distance: float, aperture_radius: float) -> dict:
     """Inverse of :func:`builtin_thinlens_params`."""
-    f = check_focus_dist(focus_distance)
-    r = float(aperture_radius)
-    if not (math.isfinite(r) and r >= 0):
-        raise ValueError(f"aperture_radius must be finite and >= 0, got {aperture_radius!r}")
-    return dict(focus_dist=f, defocus_angle=math.degrees(2.0 * math.atan(r / f)))
+    f, a = lensterms.lens_from_mitsuba(focus_distance, aperture_radius)
+    return dict(focus_dist=f, defocus_angle=a)
 
 
 # --------------------------------------------------------------------------

@@ -31,6 +31,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import aperture as _aperture
+from . import lensterms as _lensterms
 
 #: The variant whose ``mi.Sensor`` this module's class subclasses
 #: (``thinlens.set_variant`` reloads the module on a switch).
@@ -61,8 +62,8 @@ def check_defocus_angle(value) -> float:
 
 
 def defocus_radius(focus_dist: float, defocus_angle: float) -> float:
-    """Radius of the defocus disk in world units: focus_dist * tan(defocus_angle/2)."""
-    return check_focus_dist(focus_dist) * math.tan(math.radians(check_defocus_angle(defocus_angle)) / 2.0)
+    """Radius of the defocus disk in world units: focus_dist * tan(defocus_angle/2) (:func:`lensterms.aperture_radius`)."""
+    return _lensterms.aperture_radius(check_focus_dist(focus_dist), check_defocus_angle(defocus_angle))
 
 
 def x_fov_from(fov: float, fov_axis: str, aspect: float) -> float:
@@ -228,7 +229,7 @@ class DrThinLensSensor(mi.Sensor):
             self._update_projection()
 
         # defocus_radius = focus_dist * tan(defocus_angle / 2), kept on the AD graph
-        self.defocus_radius = self.focus_dist * dr.tan(dr.deg2rad(self.defocus_angle) * 0.5)
+        self.defocus_radius = _lensterms.aperture_radius(self.focus_dist, self.defocus_angle)
         # Opaque: the lens values are kernel inputs, not literals baked into the kernel, so a new
         # focus_dist/defocus_angle reuses the compiled kernel instead of recompiling (~1-4 s each).
         dr.make_opaque(self.focus_dist, self.defocus_angle, self.defocus_radius)
