@@ -13,7 +13,8 @@ as the lens changes, and the pixel integral gains a *boundary* term
 with u uniform on the unit disk, C(u) the discontinuity curves on the film
 (pixel units) seen from lens point o = focus_dist·tan(angle/2)·u, n a unit
 normal of the curve, L⁻/L⁺ the radiance on the side opposite to / along n,
-v_θ the curve's velocity on the film and k_p the (box) pixel filter. The
+v_θ the curve's velocity on the film and k_p the pixel filter (the box, or
+the normalised kernel of dr_thinlens's ``pixel_filter``: :func:`_splat`). The
 derivation is in ``docs/edges.md``.
 
 In camera space a point x seen from o lands at the normalised image position
@@ -262,6 +263,11 @@ class _Camera:
         self.dt_da = 0.5 * _DEG * (1 + self.t ** 2)
         self.near = float(sensor.near_clip)
         self.pix = (self.W * self.A[0], self.H * self.A[1])  # d(pixel)/dP
+        # the pixel filter (dr_thinlens pixel_filter): an edge point up to its radius outside the
+        # image still weighs on the border pixels
+        pf = getattr(sensor, "pixel_filter", None)
+        self.filter = None if pf is None or pf.is_identity else pf
+        self.reach = 0.0 if self.filter is None else float(self.filter.radius)
 
     def opaque(self) -> "_Camera":
         """A copy whose lens-dependent scalars are opaque Dr.Jit Float64 values: kernels traced
@@ -287,7 +293,8 @@ class _Camera:
         return [q[i] - o[i] for i in range(3)]
 
     def possibly_visible(self, x, margin_pix=2.0):
-        """numpy (n, 3) points that some lens point may see on the film (z > near, within CoC + margin)."""
+        """numpy (n, 3) points that some lens point may see on the film (z > near, within CoC + margin + filter)."""
+        margin_pix = margin_pix + self.reach
         z = x[:, 2]
         ok = z > self.near
         zs = np.where(ok, z, 1.0)
@@ -493,7 +500,8 @@ def _edge_points(tabs: _Tables, cam: _Camera, n: int, sampler, perm_seed):
     v_f = [(-cam.t * u[j] / zs) * cam.pix[j] for j in (0, 1)]
     v_a = [(cam.dt_da * (1 - cam.f / zs) * u[j]) * cam.pix[j] for j in (0, 1)]
     tl = dr.sqrt(T[0] * T[0] + T[1] * T[1])
-    active &= (tl > 0) & (s_pix[0] >= 0) & (s_pix[0] < cam.W) & (s_pix[1] >= 0) & (s_pix[1] < cam.H)
+    r = cam.reach
+    active &= (tl > 0) & (s_pix[0] >= -r) & (s_pix[0] < cam.W + r) & (s_pix[1] >= -r) & (s_pix[1] < cam.H + r)
     inv = 1.0 / dr.maximum(tl, 1e-30)
     nrm = [-T[1] * inv, T[0] * inv]
     # (v . n) |T| / pdf, pdf = prob of the element (q uniform in [0,1] on it)
@@ -514,6 +522,35 @@ def _radiance(scene, sensor, integrator, cam, o, p, n, seed, active):
                             dr.normalize(mi.Vector3f(*[mi.Float(c) for c in d])), mi.Float(0.0), wav)
     spec, _, _ = integrator.sample(scene, sampler, mi.RayDifferential3f(ray), None, active)
     return spec
+
+
+def _splat(acc, values, p, active, cam):
+    """Add values[c][j] of edge points at pixel positions p to the pixels whose filter covers them.
+
+    The boundary term weighs an edge point by the pixel's filter at that point,
+    k_p(s): the box's indicator -- the pixel under the point -- or, with a
+    dr_thinlens ``pixel_filter``, the normalised kernel k(s - c_q) (separable,
+    x and y) of every pixel q whose centre c_q is within the filter's radius.
+    """
+    if cam.filter is None:
+        pix = mi.UInt32(dr.floor(p[1])) * cam.W + mi.UInt32(dr.floor(p[0]))
+        for c, row in enumerate(values):
+            for j, v in enumerate(row):
+                dr.scatter_reduce(dr.ReduceOp.Add, acc[c][j], v, pix, active)
+        return
+    pf, n = cam.filter, int(math.ceil(cam.reach))
+    base = [mi.Int32(dr.floor(p[i])) for i in (0, 1)]
+    for dy in range(-n, n + 1):
+        qy = base[1] + dy
+        wy = pf.density(p[1] - (mi.Float64(qy) + 0.5))
+        for dx in range(-n, n + 1):
+            qx = base[0] + dx
+            w = pf.density(p[0] - (mi.Float64(qx) + 0.5)) * wy
+            ok = active & (qx >= 0) & (qx < cam.W) & (qy >= 0) & (qy < cam.H) & (w != 0)
+            pix = mi.UInt32(dr.select(ok, qy * cam.W + qx, 0))
+            for c, row in enumerate(values):
+                for j, v in enumerate(row):
+                    dr.scatter_reduce(dr.ReduceOp.Add, acc[c][j], v * w, pix, ok)
 
 
 def edge_spp(spp: int) -> float:
@@ -582,10 +619,7 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
                 q = [p[j] + offset * nrm[j] for j in (0, 1)]
                 return _radiance(scene, sensor, integrator, camo, o, q, n, rseed, active)
             dL = (2.0 * L(-eps) - L(-4 * eps)) - (2.0 * L(eps) - L(4 * eps))
-            pix = mi.UInt32(dr.floor(p[1])) * cam.W + mi.UInt32(dr.floor(p[0]))
-            for c in range(C):
-                for j in range(2):
-                    dr.scatter_reduce(dr.ReduceOp.Add, acc[c][j], mi.Float64(dL[c]) * g[j] / n_total, pix, active)
+            _splat(acc, [[mi.Float64(dL[c]) * g[j] / n_total for j in range(2)] for c in range(C)], p, active, cam)
             dr.eval(acc)  # one kernel: samples, the four radiance rays, the splat
         for c in range(C):
             for j in range(2):

@@ -119,12 +119,16 @@ def aperture_radius(focus_dist, defocus_angle):
     calls it on its AD-attached parameters); validate first with
     :func:`check_lens` where the input is the user's.
     """
-    import drjit as dr
-    if dr.is_array_v(focus_dist) or dr.is_array_v(defocus_angle):
+    if _is_drjit(focus_dist) or _is_drjit(defocus_angle):  # Dr.Jit imported only for its arrays
+        import drjit as dr
         return focus_dist * dr.tan(defocus_angle * (_DEG * 0.5))
     if np.ndim(focus_dist) or np.ndim(defocus_angle):
         return np.asarray(focus_dist) * np.tan(np.asarray(defocus_angle) * (_DEG * 0.5))
     return float(focus_dist) * math.tan(float(defocus_angle) * (_DEG * 0.5))
+
+
+def _is_drjit(x) -> bool:
+    return type(x).__module__.split(".")[0] == "drjit"
 
 
 def defocus_angle_of(focus_dist, radius) -> float:

@@ -36,7 +36,9 @@ class LensMosaicSensor(DrThinLensSensor):
     Tile ``i`` (row-major) is the camera's image at ``focus_dist[i]``,
     ``defocus_angle[i]``. Parameters: those of ``dr_thinlens`` (``focus_dist``,
     ``defocus_angle``: one value for all tiles, or one per tile through
-    ``traverse()``), and
+    ``traverse()``; ``pixel_filter``, applied within each tile: a sample stays in
+    its pixel of its tile, its offset may look past the tile's border as a
+    single render's looks past the image's), and
 
     .. list-table::
        :header-rows: 1
@@ -93,7 +95,8 @@ class LensMosaicSensor(DrThinLensSensor):
         raise NotImplementedError("dr_thinlens_mosaic traces rays from the camera only (no light tracing)")
 
     def to_string(self):
-        return f"LensMosaicSensor[tiles={self._tiles}, tile={self._resolution}, aperture={self.aperture!r}]"
+        return (f"LensMosaicSensor[tiles={self._tiles}, tile={self._resolution}, aperture={self.aperture!r}, "
+                f"pixel_filter={self.pixel_filter.spec!r}]")
 
 
 class MosaicSampler(mi.Sampler):

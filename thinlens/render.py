@@ -69,7 +69,7 @@ def _lens_of(sensor) -> dict:
     p = mi.traverse(sensor)
     if is_dr_thinlens(sensor):
         return dict(focus_dist=_scalar(p["focus_dist"]), defocus_angle=_scalar(p["defocus_angle"]),
-                    aperture=sensor.aperture, x_fov=_scalar(p["x_fov"]),
+                    aperture=sensor.aperture, pixel_filter=sensor.pixel_filter.spec, x_fov=_scalar(p["x_fov"]),
                     near_clip=sensor.near_clip, far_clip=sensor.far_clip)
     name = sensor.class_name()
     if name not in ("PerspectiveCamera", "ThinLensCamera"):
@@ -89,7 +89,8 @@ def _lens_of(sensor) -> dict:
     return out
 
 
-def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=None, **xml_params) -> mi.Scene:
+def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=None, pixel_filter=None,
+               **xml_params) -> mi.Scene:
     """Load a scene whose first sensor becomes ``dr_thinlens``.
 
     ``path_or_dict``: a Mitsuba XML file (``xml_params`` fill its ``$name``
@@ -97,8 +98,12 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
     The first sensor may be ``perspective``, ``thinlens`` (its
     focus_distance/aperture_radius are converted) or ``dr_thinlens``; pose, fov,
     clip planes, film and sampler are kept. ``focus_dist``/``defocus_angle``/
-    ``aperture`` override the sensor's values. Raises ValueError on bad input.
+    ``aperture``/``pixel_filter`` (a :mod:`thinlens.filters` spec) override the
+    sensor's values. Raises ValueError on bad input.
     """
+    if pixel_filter is not None:
+        from . import filters
+        pixel_filter = filters.parse(pixel_filter).spec
     if focus_dist is not None:
         check_focus_dist(focus_dist)
     if defocus_angle is not None:
@@ -109,7 +114,8 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
         raise ValueError("scene has no sensor")
     first = sensors[0]
     lens = _lens_of(first)
-    if is_dr_thinlens(first) and aperture in (None, first.aperture):
+    if (is_dr_thinlens(first) and aperture in (None, first.aperture)
+            and pixel_filter in (None, first.pixel_filter.spec)):
         if focus_dist is not None or defocus_angle is not None:
             set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
         return scene
@@ -124,6 +130,7 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
         "type": "dr_thinlens",
         "focus_dist": float(focus_dist), "defocus_angle": float(defocus_angle),
         "aperture": aperture or lens.get("aperture") or DEFAULTS["aperture"],
+        "pixel_filter": pixel_filter or lens.get("pixel_filter") or DEFAULTS["pixel_filter"],
         "fov": lens["x_fov"], "fov_axis": "x",
         "near_clip": lens["near_clip"], "far_clip": lens["far_clip"],
         "to_world": mi.ScalarTransform4f(_matrix(p["to_world"]).astype(np.float32)),
@@ -282,7 +289,7 @@ def render_lenses(scene, lenses, *, spp=None, seed=0, integrator=None) -> np.nda
                                sampler={"type": "dr_mosaic_independent", "sample_count": spp, "seed": base_seed,
                                         "tile_width": w, "tile_height": h,
                                         "film_width": w * nx, "film_height": h * ny})
-        d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny)
+        d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny, pixel_filter=s.pixel_filter.spec)
         mosaic = scenes.with_sensor(scene, d)
         sensor = mosaic.sensors()[0]
         p = mi.traverse(sensor)

@@ -31,6 +31,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import aperture as _aperture
+from . import filters as _filters
 from . import lensterms as _lensterms
 
 #: The variant whose ``mi.Sensor`` this module's class subclasses
@@ -40,7 +41,7 @@ VARIANT = mi.variant()
 FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
 
 DEFAULTS = dict(focus_dist=10.0, defocus_angle=0.0, fov=40.0, fov_axis="x",
-                near_clip=1e-2, far_clip=1e4, aperture="concentric")
+                near_clip=1e-2, far_clip=1e4, aperture="concentric", pixel_filter="box")
 
 
 # --------------------------------------------------------------------------
@@ -151,6 +152,17 @@ class DrThinLensSensor(mi.Sensor):
          - ``concentric`` (Shirley–Chiu map of the 2D sample, as the built-in) or
            ``rejection`` (the lesson's ``random_in_unit_disk``).
          - ``concentric``
+       * - ``pixel_filter``
+         - string (a :mod:`thinlens.filters` spec; widths in pixels)
+         - The pixel (reconstruction) filter by importance sampling: each sample's
+           film position is its pixel's centre plus an offset drawn, in x and y
+           separately, from the filter (``blackman-harris:1.5`` is Blender Cycles'
+           default; ``gaussian:0.5``, ``tent:1``, ``mitchell``, ``catmullrom``,
+           ``lanczos:3`` are Mitsuba's rfilters; ``box`` is the uniform in-pixel
+           sample, unchanged). The sample still counts in its own pixel only, so
+           keep the film's rfilter a box. Applied in the image's pixel coordinates
+           (a mosaic's tile), independent of the lens.
+         - ``box``
 
     Derived quantities, recomputed by ``parameters_changed()`` whenever a
     parameter changes: ``defocus_radius = focus_dist * tan(defocus_angle / 2)``
@@ -200,6 +212,7 @@ class DrThinLensSensor(mi.Sensor):
                              f"got {self.near_clip!r}, {self.far_clip!r}")
 
         self.aperture = _aperture.check_aperture(str(props.get("aperture", DEFAULTS["aperture"])))
+        self._init_pixel_filter(str(props.get("pixel_filter", DEFAULTS["pixel_filter"])), film)
         self.focus_dist = mi.Float(check_focus_dist(props.get("focus_dist", DEFAULTS["focus_dist"])))
         self.defocus_angle = mi.Float(check_defocus_angle(props.get("defocus_angle", DEFAULTS["defocus_angle"])))
 
@@ -216,6 +229,46 @@ class DrThinLensSensor(mi.Sensor):
     def _read_tiles(self, props, size):
         """Tiles across and down the film: one image (``thinlens.mosaic`` has more)."""
         return (1, 1)
+
+    def _init_pixel_filter(self, spec, film):
+        """Parse ``pixel_filter``; its inverse-CDF table as a Dr.Jit array, and the pixel grid it applies on."""
+        self.pixel_filter = _filters.parse(spec)
+        crop = film.crop_size()
+        # pixels of the image a film position addresses: the crop window's, or one tile's of a mosaic
+        self._position_res = (int(crop[0]) // self._tiles[0], int(crop[1]) // self._tiles[1])
+        if not self.pixel_filter.is_identity:
+            self._filter_table = mi.Float(self.pixel_filter.table.astype(np.float32))
+
+    def _filter_offset(self, u):
+        """A pixel filter offset (px) for a uniform number u, and its sign weight (None for a kernel >= 0)."""
+        pf, n = self.pixel_filter, _filters.TABLE_SIZE
+        t = u * n
+        i = mi.UInt32(dr.clip(dr.floor(t), 0, n - 1))
+        lo = dr.gather(mi.Float, self._filter_table, i)
+        hi = dr.gather(mi.Float, self._filter_table, i + 1)
+        offset = dr.fma(t - mi.Float(i), hi - lo, lo)
+        if not pf.signed:
+            return offset, None
+        c = pf.sign_weight
+        return offset, dr.select(pf.kernel(offset) < 0, -c, c)
+
+    def filter_position(self, position):
+        """The pixel filter's film position for an image position in [0, 1]^2, and the sample's weight (or None).
+
+        ``position`` = (pixel + u) / resolution with u uniform in the pixel; the
+        result is (pixel + 1/2 + offset(u)) / resolution, offset drawn from the
+        filter by inverse CDF (x and y separately). The identity for ``box``.
+        """
+        if self.pixel_filter.is_identity:
+            return position, None
+        res = mi.ScalarVector2f(*self._position_res)
+        p = position * res
+        pixel = dr.floor(p)
+        u = p - pixel
+        ox, wx = self._filter_offset(u.x)
+        oy, wy = self._filter_offset(u.y)
+        out = (pixel + 0.5 + mi.Vector2f(ox, oy)) / res
+        return mi.Point2f(out.x, out.y), (None if wx is None else wx * wy)
 
     def _check_lens(self) -> bool:
         """Validate focus_dist and defocus_angle; whether the camera is a pinhole."""
@@ -315,14 +368,16 @@ class DrThinLensSensor(mi.Sensor):
     def sample_ray(self, time, sample1, sample2, sample3, active=True):
         wavelengths, wav_weight = self.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), sample1, active)
         position, focus_dist, radius = self.lens_at(sample2)
+        position, weight = self.filter_position(position)
         lens_p = self.defocus_disk_sample(sample3, radius)
         focus_p = self.focus_point(self.near_point(position), focus_dist)
         d = dr.normalize(mi.Vector3f(focus_p - lens_p))
-        return self._world_ray(lens_p, d, time, wavelengths), wav_weight
+        return self._world_ray(lens_p, d, time, wavelengths), _weighted(wav_weight, weight)
 
     def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
         wavelengths, wav_weight = self.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), sample1, active)
         position, focus_dist, radius = self.lens_at(sample2)
+        position, weight = self.filter_position(position)
         lens_p = self.defocus_disk_sample(sample3, radius)
         near_p = self.near_point(position)
         scale = focus_dist / near_p.z
@@ -338,7 +393,7 @@ class DrThinLensSensor(mi.Sensor):
         ray.d_x = self.to_world @ dr.normalize(mi.Vector3f(focus_px - lens_p))
         ray.d_y = self.to_world @ dr.normalize(mi.Vector3f(focus_py - lens_p))
         ray.has_differentials = True
-        return ray, wav_weight
+        return ray, _weighted(wav_weight, weight)
 
     # ------------------------------------------------------------------
     # World point -> lens point and film position
@@ -362,6 +417,9 @@ class DrThinLensSensor(mi.Sensor):
         return dr.select(ct > 0, self._normalization * inv_ct * inv_ct * inv_ct, 0.0)
 
     def sample_direction(self, it, sample, active=True):
+        if not self.pixel_filter.is_identity:
+            raise NotImplementedError(f"dr_thinlens: light tracing (sample_direction) with pixel_filter "
+                                      f"{self.pixel_filter.spec!r} is not supported; use a camera-ray integrator")
         to_local = self.to_world.inverse()
         ref_p = to_local @ it.p
         lens_p = self.defocus_disk_sample(sample)
@@ -402,8 +460,12 @@ class DrThinLensSensor(mi.Sensor):
     def to_string(self):
         return (f"DrThinLensSensor[focus_dist={_scalar(self.focus_dist)}, "
                 f"defocus_angle={_scalar(self.defocus_angle)}, x_fov={_scalar(self.x_fov)}, "
-                f"aperture={self.aperture!r}, near_clip={self.near_clip}, far_clip={self.far_clip}, "
+                f"aperture={self.aperture!r}, pixel_filter={self.pixel_filter.spec!r}, near_clip={self.near_clip}, far_clip={self.far_clip}, "
                 f"film={self.film()}]")
+
+
+def _weighted(wav_weight, weight):
+    return wav_weight if weight is None else wav_weight * weight
 
 
 def register():
