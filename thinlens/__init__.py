@@ -33,6 +33,7 @@ from .imageio import read_image, write_exr  # noqa: E402
 from .render import (builtin_thinlens_params, film_size, get_lens, jacobian,  # noqa: E402
                      lens_from_builtin, load_scene, render, render_lenses, render_progressive, sensor_of, set_lens)
 from .sensor import defocus_radius  # noqa: E402
+from . import filters, lensterms  # noqa: E402,F401
 
 _LAZY = {"fit": "fitting", "FitResult": "fitting", "SOLVERS": "fitting", "lens_image": "bridge"}
 

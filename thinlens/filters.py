@@ -55,7 +55,11 @@ works (the offset is applied in the image's pixel coordinates, tile by tile).
 The offset is drawn from |k| by an inverse-CDF table of ``TABLE_SIZE`` + 1
 values (linear interpolation between them, as Cycles' ``filter_table``), and
 the sample weighted by sign(k(offset)) ∫|k| / ∫k per axis (1 for a
-non-negative kernel, which then costs nothing).
+non-negative kernel, which then costs nothing). The sample's pixel is read
+back from its float32 film position: one within float rounding (~1e-5 px) of
+its pixel's border can be taken for the neighbour's, and lands on the far
+side of the filter (probability ~1e-5 per sample; it is why a mosaic tile
+and a single render differ in a handful of samples).
 
 Known-filter route of the fit: :func:`with_target_filter` gives a scene whose
 dr_thinlens renders the target renderer's filter.
@@ -67,10 +71,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-#: Inverse-CDF table entries (uniform in the CDF) of a filter's 1D distribution.
-TABLE_SIZE = 4096
+#: Inverse-CDF table entries (uniform in the CDF) of a filter's 1D distribution: a tail bin holds 1.5e-5 of
+#: the mass (at 4096 the Gaussian's last 0.25 px was one uniform bin, visible in a 4e5-draw histogram).
+TABLE_SIZE = 1 << 16
 #: Resolution of the fine grid (over the support) the table and the normalisations are computed on.
-_FINE = 1 << 16
+_FINE = 1 << 20
 
 KINDS = ("box", "tent", "gaussian", "blackman-harris", "mitchell", "catmullrom", "lanczos")
 _DEFAULT_PARAM = {"box": 1.0, "tent": 1.0, "gaussian": 0.5, "blackman-harris": 1.5, "lanczos": 3.0}
@@ -256,9 +261,10 @@ def with_target_filter(scene, spec):
     film whose rfilter is not a box is refused (the target's filter replaces
     the film's, it does not compound it).
     """
-    from . import render, scenes
+    from . import scenes
+    from .render import sensor_of
     pf = parse(spec)
-    s = render.sensor_of(scene)
+    s = sensor_of(scene)
     film = s.film()
     rf = film.rfilter()
     if rf.class_name() != "BoxFilter" or rf.radius() > 0.5 + 1e-6:

@@ -432,6 +432,12 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
         p.update()
     if edges:
         from . import edges as _edges
+        if not s.pixel_filter.is_identity:
+            import warnings
+            warnings.warn(f"jacobian: the edge term with pixel_filter {s.pixel_filter.spec!r} weights edge points "
+                          "by the filter's kernel (thinlens.edges._splat); unlike the box's, it is not yet "
+                          "validated against finite differences (one of 4 pixel-level projections was 3.3 se "
+                          "off on spheres.xml)", stacklevel=2)
         jac = jac + _edges.boundary_jacobian(scene, s, spp=_edges.edge_spp(n_spp), seed=int(seed), integrator=integ)
     if not (np.all(np.isfinite(out)) and np.all(np.isfinite(jac))):
         raise FloatingPointError("jacobian produced non-finite values")
