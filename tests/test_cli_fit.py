@@ -33,14 +33,22 @@ def target(tmp_path_factory):
 def test_fit_cli_writes_json_and_plot(target, tmp_path):
     path, _ = target
     out, plot = tmp_path / "r.json", tmp_path / "r.png"
-    r = run(SCENE, path, *SMALL, "--init", "4.3,2.7", "--spp", 8, "--json", out, "--plot", plot, "--quiet")
+    r = run(SCENE, path, *SMALL, "--init", "4.3,2.7", "--spp", 8, "--json", out, "--plot", plot, "--quiet",
+            "--report", "blender", "--lens-mm", 50, "--sensor-width-mm", 36)
     assert r.returncode in (0, 1, 3), r.stderr  # 1 failed, 3 undetermined: reported, not errors
     assert "focus_dist" in r.stdout and "±" in r.stdout and "renders" in r.stdout
     d = json.loads(out.read_text())
     assert d["status"] in ("converged", "undetermined", "failed")
     assert r.returncode == {"converged": 0, "failed": 1, "undetermined": 3}[d["status"]]
     assert {"focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "covariance",
-            "precision", "spp", "stages", "history"} <= set(d)
+            "precision", "spp", "stages", "history", "report"} <= set(d)
+    # the report is lensterms.report of the estimate and its covariance
+    from thinlens import lensterms
+    rep = d["report"]
+    want = lensterms.report(d["focus_dist"], d["defocus_angle"], np.array(d["covariance"]),
+                            terms="blender", lens_mm=50, sensor_width_mm=36)
+    assert rep["values"] == pytest.approx(want["values"]) and rep["stderr"] == pytest.approx(want["stderr"])
+    assert f"blender: {want['text']}" in r.stdout and rep["text"].startswith("f/")
     assert plot.stat().st_size > 10_000
 
 
@@ -92,6 +100,14 @@ def test_unknown_solver(target, tmp_path):
 
 def test_unknown_exposure(target, tmp_path):
     assert "--exposure" in bad(tmp_path, target[0], "--exposure", "auto")
+
+
+@pytest.mark.parametrize("extra, word", [(["--report", "arnold"], "--report"),
+                                         (["--report", "blender"], "--lens-mm"),
+                                         (["--report", "physical", "--lens-mm", "-5"], "lens_mm"),
+                                         (["--lens-mm", "50"], "--report")])
+def test_bad_report(target, tmp_path, extra, word):
+    assert word in bad(tmp_path, target[0], *extra)
 
 
 def test_unreadable_files(target, tmp_path):

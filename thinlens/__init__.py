@@ -34,6 +34,7 @@ from .render import (builtin_thinlens_params, film_size, get_lens, jacobian,  # 
                      lens_from_builtin, load_scene, render, render_lenses, render_progressive, render_windows, sensor_of,
                      set_lens, RenderError)
 from .sensor import defocus_radius  # noqa: E402
+from . import filters, lensterms  # noqa: E402,F401
 
 _LAZY = {"fit": "fitting", "FitResult": "fitting", "FitConfig": "fitting", "SOLVERS": "fitting", "STATUSES": "fitting",
          "SearchConfig": "search", "lens_image": "bridge"}

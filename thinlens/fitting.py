@@ -1105,8 +1105,8 @@ STATUSES = ("converged", "undetermined", "failed")
 
 
 def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, solver="levenberg-marquardt", mask=None,
-        seed=0, progress=True, exposure="fit", edges=True, unbiased=True, max_steps=40, rtol=1e-4, atol=1e-7,
-        config: FitConfig | None = None) -> FitResult:
+        seed=0, progress=True, exposure="fit", target_filter=None, edges=True, unbiased=True, max_steps=40,
+        rtol=1e-4, atol=1e-7, config: FitConfig | None = None) -> FitResult:
     """Recover (focus_dist, defocus_angle) of the scene's camera from ``target``.
 
     ``scene``: a scene from :func:`thinlens.load_scene` (geometry, materials,
@@ -1123,7 +1123,10 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     noise-corrected loss; ``mask``: optional (H, W) boolean of pixels to use;
     ``seed``: base Monte Carlo seed (runs are deterministic given it);
     ``exposure``: "fit" (default: one gain per colour channel between render
-    and target, profiled out) or "fixed"; ``edges``: passed to the Jacobian;
+    and target, profiled out) or "fixed"; ``target_filter``: the target's
+    pixel filter where known (a :mod:`thinlens.filters` spec, e.g.
+    "blackman-harris:1.5", Blender Cycles' default), rendered by the fit;
+    ``edges``: passed to the Jacobian;
     ``unbiased=False``: plain L2 everywhere, for comparison only; ``config``:
     a :class:`FitConfig`.
 
@@ -1136,6 +1139,9 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     """
     from .render import get_lens, sensor_of
     config = config or FitConfig()
+    if target_filter is not None:
+        from .filters import with_target_filter
+        scene = with_target_filter(scene, target_filter)
     if precision is not None:
         config = dataclasses.replace(config, precision=precision)
     p = _Problem.make(scene, target, init=init, spp=spp, max_spp=max_spp, solver=solver, mask=mask, exposure=exposure,

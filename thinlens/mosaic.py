@@ -36,7 +36,9 @@ class LensMosaicSensor(DrThinLensSensor):
     Tile ``i`` (row-major) is the camera's image at ``focus_dist[i]``,
     ``defocus_angle[i]``. Parameters: those of ``dr_thinlens`` (``focus_dist``,
     ``defocus_angle``: one value for all tiles, or one per tile through
-    ``traverse()``), and
+    ``traverse()``; ``pixel_filter``, applied within each tile: a sample stays in
+    its pixel of its tile, its offset may look past the tile's border as a
+    single render's looks past the image's), and
 
     .. list-table::
        :header-rows: 1
@@ -84,6 +86,9 @@ class LensMosaicSensor(DrThinLensSensor):
             raise ValueError(f"image_width, image_height: {image} differ from the tile's {tile}: give tile_offsets")
         return image
 
+    def _filter_grid(self, film):
+        return self._resolution  # lens_at gives positions in the image a tile shows (all of it, or a window)
+
     def _check_lens(self) -> bool:
         n = self._tiles[0] * self._tiles[1]
         for name, check in (("focus_dist", check_focus_dist), ("defocus_angle", check_defocus_angle)):
@@ -118,7 +123,8 @@ class LensMosaicSensor(DrThinLensSensor):
         raise NotImplementedError("dr_thinlens_mosaic traces rays from the camera only (no light tracing)")
 
     def to_string(self):
-        return f"LensMosaicSensor[tiles={self._tiles}, tile={self._resolution}, aperture={self.aperture!r}]"
+        return (f"LensMosaicSensor[tiles={self._tiles}, tile={self._resolution}, aperture={self.aperture!r}, "
+                f"pixel_filter={self.pixel_filter.spec!r}]")
 
 
 class MosaicSampler(mi.Sampler):

@@ -15,9 +15,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import backend, scenes
+from . import backend, lensterms, scenes
 from . import sensor as _sensor
-from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist, defocus_radius
+from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist
 
 
 class RenderError(RuntimeError):
@@ -32,17 +32,14 @@ PARAMS = ("focus_dist", "defocus_angle")
 
 def builtin_thinlens_params(focus_dist: float, defocus_angle: float) -> dict:
     """Mitsuba ``thinlens`` parameters giving the same camera as dr_thinlens(focus_dist, defocus_angle)."""
-    return dict(focus_distance=check_focus_dist(focus_dist),
-                aperture_radius=defocus_radius(focus_dist, defocus_angle))
+    check_focus_dist(focus_dist), check_defocus_angle(defocus_angle)
+    return lensterms.mitsuba_params(focus_dist, defocus_angle)
 
 
 def lens_from_builtin(focus_distance: float, aperture_radius: float) -> dict:
     """Inverse of :func:`builtin_thinlens_params`."""
-    f = check_focus_dist(focus_distance)
-    r = float(aperture_radius)
-    if not (math.isfinite(r) and r >= 0):
-        raise ValueError(f"aperture_radius must be finite and >= 0, got {aperture_radius!r}")
-    return dict(focus_dist=f, defocus_angle=math.degrees(2.0 * math.atan(r / f)))
+    f, a = lensterms.lens_from_mitsuba(focus_distance, aperture_radius)
+    return dict(focus_dist=f, defocus_angle=a)
 
 
 # --------------------------------------------------------------------------
@@ -76,7 +73,7 @@ def _lens_of(sensor) -> dict:
     p = mi.traverse(sensor)
     if is_dr_thinlens(sensor):
         return dict(focus_dist=_scalar(p["focus_dist"]), defocus_angle=_scalar(p["defocus_angle"]),
-                    aperture=sensor.aperture, x_fov=_scalar(p["x_fov"]),
+                    aperture=sensor.aperture, pixel_filter=sensor.pixel_filter.spec, x_fov=_scalar(p["x_fov"]),
                     near_clip=sensor.near_clip, far_clip=sensor.far_clip)
     name = sensor.class_name()
     if name not in ("PerspectiveCamera", "ThinLensCamera"):
@@ -96,7 +93,8 @@ def _lens_of(sensor) -> dict:
     return out
 
 
-def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=None, **xml_params) -> mi.Scene:
+def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=None, pixel_filter=None,
+               **xml_params) -> mi.Scene:
     """Load a scene whose first sensor becomes ``dr_thinlens``.
 
     ``path_or_dict``: a Mitsuba XML file (``xml_params`` fill its ``$name``
@@ -104,8 +102,12 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
     The first sensor may be ``perspective``, ``thinlens`` (its
     focus_distance/aperture_radius are converted) or ``dr_thinlens``; pose, fov,
     clip planes, film and sampler are kept. ``focus_dist``/``defocus_angle``/
-    ``aperture`` override the sensor's values. Raises ValueError on bad input.
+    ``aperture``/``pixel_filter`` (a :mod:`thinlens.filters` spec) override the
+    sensor's values. Raises ValueError on bad input.
     """
+    if pixel_filter is not None:
+        from . import filters
+        pixel_filter = filters.parse(pixel_filter).spec
     if focus_dist is not None:
         check_focus_dist(focus_dist)
     if defocus_angle is not None:
@@ -116,7 +118,8 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
         raise ValueError("scene has no sensor")
     first = sensors[0]
     lens = _lens_of(first)
-    if is_dr_thinlens(first) and aperture in (None, first.aperture):
+    if (is_dr_thinlens(first) and aperture in (None, first.aperture)
+            and pixel_filter in (None, first.pixel_filter.spec)):
         if focus_dist is not None or defocus_angle is not None:
             set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
         return scene
@@ -131,6 +134,7 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
         "type": "dr_thinlens",
         "focus_dist": float(focus_dist), "defocus_angle": float(defocus_angle),
         "aperture": aperture or lens.get("aperture") or DEFAULTS["aperture"],
+        "pixel_filter": pixel_filter or lens.get("pixel_filter") or DEFAULTS["pixel_filter"],
         "fov": lens["x_fov"], "fov_axis": "x",
         "near_clip": lens["near_clip"], "far_clip": lens["far_clip"],
         "to_world": mi.ScalarTransform4f(_matrix(p["to_world"]).astype(np.float32)),
@@ -276,7 +280,7 @@ def _launch_mosaic(scene, integ, lenses, tile, spp, seed, windows=None) -> np.nd
     d = scenes.camera_dict(scene, film={**film, "width": w * nx, "height": h * ny},
                            sampler={"type": "dr_mosaic_independent", "sample_count": spp, "seed": base_seed,
                                     "tile_width": w, "tile_height": h, "film_width": w * nx, "film_height": h * ny})
-    d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny)
+    d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny, pixel_filter=s.pixel_filter.spec)
     if windows is not None:
         H, W = film_size(scene)
         offsets = format_offsets(list(windows) + [windows[-1]] * pad)
@@ -479,6 +483,12 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
         p.update()
     if edges:
         from . import edges as _edges
+        if not s.pixel_filter.is_identity:
+            import warnings
+            warnings.warn(f"jacobian: the edge term with pixel_filter {s.pixel_filter.spec!r} weights edge points "
+                          "by the filter's kernel (thinlens.edges._splat); unlike the box's, it is not yet "
+                          "validated against finite differences (one of 4 pixel-level projections was 3.3 se "
+                          "off on spheres.xml)", stacklevel=2)
         jac = jac + _edges.boundary_jacobian(scene, s, spp=_edges.edge_spp(n_spp), seed=int(seed), integrator=integ)
     if not (np.all(np.isfinite(out)) and np.all(np.isfinite(jac))):
         raise RenderError(f"jacobian at lens (focus_dist={float(focus_dist):.6g}, defocus_angle="

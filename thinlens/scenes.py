@@ -91,7 +91,7 @@ def camera_dict(scene, kind: str = "dr_thinlens", *, focus_dist=None, defocus_an
                 sampler=None) -> dict:
     """A sensor dict with the pose, fov, clip planes, film, sampler and lens of the scene's dr_thinlens.
 
-    ``kind``: ``dr_thinlens`` (its aperture map too), ``thinlens`` (Mitsuba's
+    ``kind``: ``dr_thinlens`` (its aperture map and pixel filter too), ``thinlens`` (Mitsuba's
     built-in, aperture_radius = focus_dist * tan(defocus_angle / 2)) or
     ``perspective`` (the pinhole). ``focus_dist``/``defocus_angle`` replace the
     scene's lens, ``film``/``sampler`` (dicts or objects) its film and sampler;
@@ -113,7 +113,7 @@ def camera_dict(scene, kind: str = "dr_thinlens", *, focus_dist=None, defocus_an
          # shared sampler silently changed the scene's own spp (and fit()'s default) for later calls
          "film": s.film() if film is None else film, "sampler": s.sampler().clone() if sampler is None else sampler}
     if kind == "dr_thinlens":
-        d.update(focus_dist=float(f), defocus_angle=float(a), aperture=s.aperture)
+        d.update(focus_dist=float(f), defocus_angle=float(a), aperture=s.aperture, pixel_filter=s.pixel_filter.spec)
     elif kind == "thinlens":
         d.update(builtin_thinlens_params(f, a))
     elif kind != "perspective":
