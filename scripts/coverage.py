@@ -43,10 +43,9 @@ def main(argv=None):
     import numpy as np
 
     import thinlens as tl
-    import thinlens.fitting as fitting
     from thinlens.scenes import builtin_twin, example_path
 
-    fitting.JACKKNIFE = not args.plain_sandwich
+    config = tl.FitConfig(jackknife=not args.plain_sandwich)
 
     truth = np.array([args.focus_dist, args.defocus_angle])
     scene = tl.load_scene(example_path(args.scene), width=args.width, height=args.height, spp=args.spp)
@@ -59,7 +58,8 @@ def main(argv=None):
     t0 = time.perf_counter()
     for k in range(args.draws):
         target = np.array(mi.render(twin, spp=args.target_spp, seed=10_000 + k), dtype=np.float64)
-        r = tl.fit(scene, target, init=init, spp=args.spp, solver=args.solver, seed=20_000 + k, progress=False)
+        r = tl.fit(scene, target, init=init, spp=args.spp, solver=args.solver, seed=20_000 + k, progress=False,
+                   config=config)
         est.append((r.focus_dist, r.defocus_angle))
         se.append((r.focus_dist_stderr, r.defocus_angle_stderr))
         at_truth = 0.5 * sum(tl.render(scene, focus_dist=truth[0], defocus_angle=truth[1], spp=args.spp,

@@ -38,7 +38,7 @@ def main(argv=None):
     ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
     ap.add_argument("--scale", type=int, default=1, help="divide every film's size by this (quick runs)")
     ap.add_argument("--target-spp", type=int, default=None)
-    ap.add_argument("--precision", type=float, default=0.005)
+    ap.add_argument("--precision", type=float, default=None, help="the goal for every case (default: each case's)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     import thinlens as tl
@@ -52,22 +52,23 @@ def main(argv=None):
         re_s = _re_seconds(scene)
         t = time.perf_counter()
         try:
-            r = tl.fit(scene, target, precision=args.precision, seed=args.seed, progress=False)
+            goal = c.precision if args.precision is None else args.precision
+            r = tl.fit(scene, target, precision=goal, seed=args.seed, progress=False)
         except Exception as e:  # recorded, the suite goes on
             rows.append(dict(case=c.name, note=c.note, blur_px=f"{blur:.2f}", status="error", verdict=str(e)[:120]))
             print(c.name, "error:", e, flush=True)
             continue
         sec = time.perf_counter() - t
         rel, z = suite.errors(r, c.truth)
-        row = dict(case=c.name, note=c.note, truth=f"({c.truth[0]:g}, {c.truth[1]:g})", blur_px=f"{blur:.2f}",
+        row = dict(case=c.name, note=c.note, goal=f"{100 * goal:g}%", truth=f"({c.truth[0]:g}, {c.truth[1]:g})", blur_px=f"{blur:.2f}",
                    focus_err=f"{100 * rel[0]:+.2f}%", angle_err=f"{100 * rel[1]:+.2f}%",
                    focus_se=f"{100 * r.focus_dist_stderr / r.focus_dist:.2f}%",
                    angle_se=f"{100 * r.defocus_angle_stderr / r.defocus_angle:.2f}%",
                    focus_z=f"{z[0]:+.1f}", angle_z=f"{z[1]:+.1f}", status=r.status, spp=r.spp,
-                   RE=f"{sec / re_s:.1f}", seconds=f"{sec:.1f}", verdict=suite.verdict(c, r, args.precision))
+                   RE=f"{sec / re_s:.1f}", seconds=f"{sec:.1f}", verdict=suite.verdict(c, r, goal))
         rows.append(row)
         print(" ".join(f"{k}={v}" for k, v in row.items()), flush=True)
-    keys = ["case", "note", "truth", "blur_px", "focus_err", "angle_err", "focus_se", "angle_se", "focus_z",
+    keys = ["case", "note", "truth", "blur_px", "goal", "focus_err", "angle_err", "focus_se", "angle_se", "focus_z",
             "angle_z", "status", "spp", "RE", "seconds", "verdict"]
     with open(out / "suite.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, keys, extrasaction="ignore")

@@ -3,10 +3,10 @@
 
 The fit's final stage starts from the spp/4 refinement, a few standard errors
 from the root of its estimating equation, and ends at its first Newton step
-shorter than ``thinlens.fitting.ONE_STEP`` standard errors: the point that
+shorter than ``FitConfig.one_step`` standard errors: the point that
 step reaches is the result (the one-step estimator from the point before it).
 This script checks that rule: it runs blind fits with the rule off
-(``ONE_STEP = 0``: the final stage iterates until a step moves less than a
+(``one_step = 0``: the final stage iterates until a step moves less than a
 quarter of a standard error), and for each fit prints the length of the final
 stage's first step, which step the rule would have ended at, and how far that
 one-step estimate lies from the iterated result, in the result's standard
@@ -32,12 +32,11 @@ def main(argv=None):
     import numpy as np
 
     import thinlens as tl
-    import thinlens.fitting as fitting
     from thinlens.cli import parse_pair
     from thinlens.scenes import builtin_twin, example_path
 
-    rule = fitting.ONE_STEP
-    fitting.ONE_STEP = 0.0  # iterate: the one-step estimate is then the final stage's second iterate
+    rule = tl.FitConfig().one_step
+    iterate = tl.FitConfig(one_step=0.0, precision=0)  # iterate: the one-step estimate is the final stage's 2nd iterate
     rows = []
     for case in args.cases:
         name, _, pair = case.partition(":")
@@ -47,7 +46,7 @@ def main(argv=None):
         tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
         target = np.array(mi.render(builtin_twin(scene), spp=args.target_spp, seed=31337), dtype=np.float32)
         for seed in range(args.seeds):
-            r = tl.fit(scene, target, spp=spp, progress=False, seed=seed)
+            r = tl.fit(scene, target, spp=spp, progress=False, seed=seed, config=iterate)
             final = [e for e in r.history if e["stage"] == "final"]
             se = np.array([r.focus_dist_stderr, r.defocus_angle_stderr])
             if len(final) < 2:
@@ -62,7 +61,7 @@ def main(argv=None):
                   f"one-step minus iterated {np.round(diff, 3)} se ({len(final)} evaluations)", flush=True)
     diffs = [d for _, _, d in rows]
     print()
-    print(f"ONE_STEP = {rule:g} se: first step within it in {sum(s < rule for s, _, _ in rows)} of {len(rows)} fits, "
+    print(f"one_step = {rule:g} se: first step within it in {sum(s < rule for s, _, _ in rows)} of {len(rows)} fits, "
           f"the rule ends after step {', '.join(f'{k}: {sum(kk == k for _, kk, _ in rows)} fits' for k in sorted({kk for _, kk, _ in rows}))}; "
           f"one-step minus iterated: largest {max(diffs, default=float('nan')):.2f} se, "
           f"median {float(np.median(diffs)) if diffs else float('nan'):.2f} se")

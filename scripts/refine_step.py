@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
-"""Where the spp/4 refinement stops: REFINE_STEP against its cost and the fit's error, over blind fits.
+"""Where the spp/4 refinement stops: refine_step against its cost and the fit's error, over blind fits.
 
 The refinement at full resolution and spp/4 ends at its first Newton step
-shorter than ``thinlens.fitting.REFINE_STEP`` of its Monte Carlo standard
+shorter than ``FitConfig.refine_step`` of its Monte Carlo standard
 errors, taking the point that step reaches (the one-step estimator), or at a
 step shorter than REFINE_FRAC (0.5) of them (``--steps 0``: that test alone).
-A longer REFINE_STEP saves refinement evaluations; too long, and the final
+A longer refine_step saves refinement evaluations; too long, and the final
 stage (two full-spp renders with Jacobians, about 5 render-equivalents each)
 starts too far from its root to end at its first step. For each example and
 value this prints, over blind fits with ``--seeds`` seeds: the refinement
@@ -34,13 +34,12 @@ def main(argv=None):
     import numpy as np
 
     import thinlens as tl
-    import thinlens.fitting as fitting
     from thinlens.scenes import builtin_twin, example_path
     sys.path.insert(0, str(Path(__file__).parent))
     from bench_fit import TRUTHS
 
-    chosen = fitting.REFINE_STEP
-    print("| scene | REFINE_STEP | refinement evaluations per fit | final evaluations | fit (RE), median (range) "
+    chosen = tl.FitConfig().refine_step
+    print("| scene | refine_step | refinement evaluations per fit | final evaluations | fit (RE), median (range) "
           "| largest abs(error) / stderr |")
     print("|---|---|---|---|---|---|")
     for name in args.scenes:
@@ -56,11 +55,11 @@ def main(argv=None):
             tl.render(scene, focus_dist=truth[0], defocus_angle=truth[1], spp=spp, seed=1)
             return time.perf_counter() - t
         for step in args.steps:
-            fitting.REFINE_STEP = step
+            config = tl.FitConfig(refine_step=step)
             t_unit = statistics.median(unit() for _ in range(5))
             rows = []
             for seed in range(1, args.seeds + 1):
-                r = tl.fit(scene, target, spp=spp, progress=False, seed=seed)
+                r = tl.fit(scene, target, spp=spp, progress=False, seed=seed, config=config)
                 n_ref = sum(1 for e in r.history if e["stage"].startswith("refine"))
                 n_fin = sum(1 for e in r.history if e["stage"] == "final")
                 err = max(abs(r.focus_dist - truth[0]) / r.focus_dist_stderr,
@@ -71,7 +70,6 @@ def main(argv=None):
             print(f"| {name} | {step:g}{mark} | {statistics.mean(ref):.1f} ({min(ref)}-{max(ref)}) | "
                   f"{statistics.mean(fin):.2f} ({min(fin)}-{max(fin)}) | {statistics.median(re):.1f} "
                   f"({min(re):.1f}-{max(re):.1f}) | {max(err):.2f} |", flush=True)
-    fitting.REFINE_STEP = chosen
     return 0
 
 

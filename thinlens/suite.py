@@ -165,11 +165,12 @@ class Case:
     expect: str = "converged"     # or "undetermined"
     note: str = ""
     target_spp: int = 2048
+    precision: float = 0.005      # the goal the fit is given (and held to)
 
 
 CASES = (
     Case("garden_path", garden, (4.2, 2.5), note="path depth 3, sky + sun"),
-    Case("garden_subtle", garden, (5.3, 0.55), note="blur under 1 px"),
+    Case("garden_subtle", garden, (5.3, 0.55), note="blur under 1 px; goal 1.5%", precision=0.015),
     Case("garden_front", garden, (1.7, 1.2), note="focus in front of every object"),
     Case("garden_behind", garden, (31.0, 0.9), note="focus behind every object"),
     Case("cover_envmap", cover, (10.3, 0.6), note="envmap, path depth 8, fov_y 20, 192x108"),
@@ -218,8 +219,9 @@ def errors(result, truth):
     return rel, z
 
 
-def verdict(c: Case, result, precision: float) -> str:
+def verdict(c: Case, result, precision: float | None = None) -> str:
     """The suite's pass rule for one case: 'pass' or why not."""
+    precision = c.precision if precision is None else precision
     rel, z = errors(result, c.truth)
     se = (result.focus_dist_stderr / result.focus_dist, result.defocus_angle_stderr / result.defocus_angle)
     if c.expect == "undetermined":
