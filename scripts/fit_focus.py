@@ -78,7 +78,8 @@ def main(argv=None):
         raise UsageError("--lens-mm/--sensor-width-mm go with --report blender|physical")
 
     import thinlens as tl
-    from thinlens.fitting import EXPOSURES, SOLVERS, _check_init
+    from thinlens.fitting import EXPOSURES, SOLVERS
+    from thinlens.fitting.checks import _check_init
     if args.solver not in SOLVERS:
         raise UsageError(f"--solver: unknown value {args.solver!r}; expected one of {', '.join(SOLVERS)}")
     if args.exposure not in EXPOSURES:

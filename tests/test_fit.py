@@ -158,7 +158,7 @@ def test_blind_fit_on_occlusion_scenes(name, truth):
 
 def test_a_candidate_that_cannot_reach_the_best_loss_is_dropped():
     """_hopeless: the loss its Newton model predicts must exceed the best by noise and by ratio."""
-    from thinlens.fitting import _hopeless
+    from thinlens.fitting.stopping import _hopeless
     best = (1.0e-4, 1e-12, 0.0)  # (loss, Monte Carlo variance, decrement)
     # far worse even after the predicted reduction: dropped
     assert _hopeless((9e-4, 1e-12, 5e-4), best)
@@ -182,7 +182,9 @@ def test_nelder_mead_stage_ends_when_its_simplex_has_shrunk_not_when_its_best_ve
     The stage now ends when the whole simplex is within the step the test allows.
     """
     import jax.numpy as jnp
-    from thinlens.fitting import Coords, _moved_less_than, _Run, _solve
+    from thinlens.fitting import Coords
+    from thinlens.fitting.run import _Run
+    from thinlens.fitting.solve import _moved_less_than, _solve
     c = jnp.array([1.0, -3.0])
 
     def fn(z, args):  # a quantised quadratic, slightly tilted: near-plateaus, as the fixed-seed render has
@@ -212,7 +214,8 @@ class _FixedCovariance:
 
 
 def test_paired_stage_stops_on_a_two_cycle_at_the_mean_of_its_two_points():
-    from thinlens.fitting import Coords, _within_noise
+    from thinlens.fitting import Coords
+    from thinlens.fitting.stopping import _within_noise
     coords = Coords(z_ref=4.0)
     se = (0.01, 0.01)  # lens units: focus_dist, degrees
     settled = _within_noise(_FixedCovariance(se), None, coords, frac=0.5)
@@ -229,7 +232,8 @@ def test_paired_stage_stops_on_a_two_cycle_at_the_mean_of_its_two_points():
 
 
 def test_final_stage_ends_at_its_first_step_within_one_step_standard_errors():
-    from thinlens.fitting import Coords, _within_noise
+    from thinlens.fitting import Coords
+    from thinlens.fitting.stopping import _within_noise
     coords = Coords(z_ref=4.0)
     settled = _within_noise(_FixedCovariance((0.01, 0.01)), None, coords, frac=0.25, one_step=8.0)
     lens = lambda f, a: coords.to_internal(f, a)  # noqa: E731
@@ -297,7 +301,7 @@ def test_blur_score_test_is_null_on_noise_and_flags_a_depth_independent_blur():
     variance 0.3 px^2 (one explicit heat step): z far below -BLUR_Z (measured -13.8), and the
     one-step estimate of the variance near 0.3 (measured 0.300).
     """
-    from thinlens.fitting import BLUR_Z, _laplacian, blur_misfit
+    from thinlens.fitting.diagnostics import BLUR_Z, _laplacian, blur_misfit
     h, w = 96, 128
     y, x = np.mgrid[0:h, 0:w] / 1.7  # detail at a few pixels, as the examples' textures
     base = (1.0 + 0.5 * np.sin(x) * np.cos(1.3 * y) + 0.3 * np.sin(2.1 * x + 0.7 * y))[..., None] * [1.0, 0.8, 0.6]
@@ -338,7 +342,7 @@ def test_a_target_with_a_wider_pixel_filter_is_flagged():
 
 
 def test_noise_covariance_leaves_out_the_misfit_that_the_sandwich_carries():
-    from thinlens.fitting import _covariance_of_pair, _noise_covariance
+    from thinlens.fitting.uncertainty import _covariance_of_pair, _noise_covariance
     rng = np.random.default_rng(3)
     h, w = 64, 64
     J = rng.normal(size=(h, w, 3, 2))

@@ -1,4 +1,4 @@
-"""The fit's global stage (thinlens.search): windows, noise-corrected scores and their noise, the pass rule."""
+"""The fit's global stage (thinlens.fitting.search): windows, noise-corrected scores and their noise, the pass rule."""
 import math
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 
 import thinlens as tl
 from thinlens import suite
-from thinlens.search import Scores, SearchConfig, _reach, choose_windows
+from thinlens.fitting.search import Scores, SearchConfig, _reach, choose_windows
 
 
 def test_windows_equal_the_same_pixels_of_full_renders(example):

@@ -7,10 +7,10 @@ Read the data's way through the package in this order:
 ``sensor``    the ``dr_thinlens`` Mitsuba sensor
 ``mosaic``    many lenses in one launch (a mosaic sensor and its sampler)
 ``scenes``    bundled examples and their textures
-``render``    load_scene, render, render_lenses, jacobian
+``render``    load_scene, render, render_lenses, render_windows, jacobian
 ``imageio``   EXR/PNG I/O with metadata
 ``bridge``    JAX functions over Dr.Jit renders (imports JAX)
-``fitting``   fit(): recovering focus_dist and defocus_angle (imports JAX)
+``fitting``   fit(): recovering focus_dist and defocus_angle, a package of small modules (imports JAX)
 
 ``import thinlens`` selects a variant if none is set (CUDA when it works, else
 LLVM) and registers ``dr_thinlens``. Forward-only use never imports JAX.
@@ -37,7 +37,7 @@ from .sensor import defocus_radius  # noqa: E402
 from . import filters, lensterms  # noqa: E402,F401
 
 _LAZY = {"fit": "fitting", "FitResult": "fitting", "FitConfig": "fitting", "SOLVERS": "fitting", "STATUSES": "fitting",
-         "SearchConfig": "search", "lens_image": "bridge"}
+         "SearchConfig": "fitting", "lens_image": "bridge"}
 
 
 def __getattr__(name):

@@ -272,7 +272,7 @@ def adam_fit(scene, target, *, init, spp, seed=0, lr=0.1, lr_final=0.002, max_it
             break
     f, a = from_uv((float(opt["u"][0]) / z0, float(opt["v"][0])))
     return BaselineResult(focus_dist=f, defocus_angle=a, focus_dist_stderr=float("nan"),
-                          defocus_angle_stderr=float("nan"), converged=converged, message=msg,
+                          defocus_angle_stderr=float("nan"), status="converged" if converged else "failed", message=msg,
                           warnings=warnings, history=history, renders=renders,
                           wall_time_s=time.perf_counter() - t0, method="adam")
 
@@ -326,7 +326,7 @@ def grid_search(scene, target, *, focus_range, angle_range, n, spp, seed=0, mask
     on_border = i in (0, n - 1) or j in (0, n - 1)
     warnings = ["best grid point lies on the grid's border: the optimum may be outside the ranges"] if on_border else []
     return BaselineResult(focus_dist=f, defocus_angle=a, focus_dist_stderr=float(jac[0] * du),
-                          defocus_angle_stderr=float(jac[1] * dv), converged=not on_border,
+                          defocus_angle_stderr=float(jac[1] * dv), status="failed" if on_border else "converged",
                           message=f"best of {n}x{n} grid points", warnings=warnings, history=history,
                           renders=len(history), wall_time_s=time.perf_counter() - t0, method="grid")
 

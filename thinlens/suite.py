@@ -197,7 +197,7 @@ def scene_and_target(c: Case, *, scale: int = 1, spp: int = 64, target_spp=None,
     ``scale`` divides the film's size (quick tests).
     """
     import mitsuba as mi
-    from .fitting import scene_depths, _max_blur_px
+    from .fitting.scene import _max_blur_px, scene_depths
     from .render import load_scene
     from .scenes import builtin_twin
     d = c.build()

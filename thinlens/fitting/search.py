@@ -81,7 +81,7 @@ def _cell_depths(scene, centres) -> np.ndarray:
     """Camera-axis depth of the surface a pinhole ray sees through each (x, y) pixel position (inf: a miss)."""
     import drjit as dr
     import mitsuba as mi
-    from .render import film_size, sensor_of
+    from ..render import film_size, sensor_of
     s = sensor_of(scene)
     h, w = film_size(scene)
     c = np.asarray(centres, dtype=np.float64)
@@ -157,14 +157,14 @@ class Windows:
 
     def render(self, lenses, spp, seed) -> np.ndarray:
         """The windows at each lens: (n_lenses, n_win * side, side, C)."""
-        from .render import render_windows
+        from ..render import render_windows
         imgs = render_windows(self.scene, lenses, self.origins, (self.side, self.side), spp=spp, seed=seed,
                               integrator=self.integrator)
         return imgs.reshape(len(lenses), -1, self.side, imgs.shape[-1]).astype(np.float64)
 
     def residuals(self, pair) -> np.ndarray:
         """g I - T, masked, of a pair (2, ...) of renders at one lens, g the pair's exposure gain."""
-        from .fitting import gains
+        from .level import gains
         g = gains(pair, self.target, self.weight) if self.fit_gain else 1.0
         return (g * pair - self.target[None]) * self.weight[None]
 
@@ -254,7 +254,7 @@ def _race(windows, zs, shape, coords, config, seed_base, run, result, stage) -> 
 
     Returns (losses, in): each point's latest loss and whether noise cannot rule it out.
     """
-    from .fitting import _seeds
+    from .run import _seeds
     zs = np.asarray(zs, dtype=np.float64)
     live = np.arange(len(zs))
     losses = np.full(len(zs), np.inf)
@@ -285,7 +285,7 @@ def _reach(points, best, shape) -> int:
 def _zoom(windows, z, h, coords, config, seed_base, run, result, stage):
     """The best of a local grid of ``zoom_points``^2 points within +-h of z (one round of samples: the
     refinement, not this, finds the root within the noise)."""
-    from .fitting import _seeds
+    from .run import _seeds
     offs = np.linspace(-1, 1, config.zoom_points)
     pts = np.array([z + (a * h[0], b * h[1]) for a in offs for b in offs])
     pts = pts[pts[:, 0] > 0]  # focus_dist > 0
@@ -330,7 +330,7 @@ def _starts(zs, losses, inside, n_s, n_v, most):
 def global_search(scene, target, weight, coords, depth_range, pixel_tan, *, integrator, fit_gain, seed, run,
                   config: SearchConfig = SearchConfig()) -> SearchResult:
     """Starts for the refinement from a grid, racing and zoom over windows of the target (see the module)."""
-    from .fitting import _seeds
+    from .run import _seeds
     windows = Windows.of(scene, target, weight, integrator, fit_gain, config)
     s, v = grid(coords, depth_range, pixel_tan, config)
     zs = np.array([(a, b) for a in s for b in v])

@@ -1,0 +1,54 @@
+"""The fit's settings: :class:`FitConfig`, a frozen object passed to :func:`thinlens.fit`, and the choices it names."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+
+
+SOLVERS = ("levenberg-marquardt", "gauss-newton", "bfgs", "nelder-mead")
+
+
+#: ``exposure`` values of :func:`fit`: "fit" makes one gain per channel between render and target
+#: a nuisance parameter (profiled out at every evaluation, see :func:`gains`); "fixed" takes the
+#: render's radiometry as the target's.
+EXPOSURES = ("fit", "fixed")
+
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Settings of :func:`fit` that trade cost, precision and robustness; pass one to change them.
+
+    ``precision``: the relative standard error wanted on both parameters; the
+    final stage raises its spp (fresh seeds, from where it ended) until both
+    stderrs are within it, up to ``max_spp_factor`` times the fit's spp. It
+    stops early, with a warning, where the target's own noise alone exceeds
+    the goal (more renders cannot help). 0 or None: one final stage.
+    ``search``: the global stage (:class:`thinlens.search.SearchConfig`).
+    ``refine_step``: the spp/4 refinement ends at its first Newton step under
+    this many Monte Carlo standard errors (the point it reaches is taken).
+    ``one_step``: the same for the final stage, whose last point is the
+    result (the one-step estimator). ``corner_z``: the estimate must beat the
+    no-blur image by this many standard errors of their loss difference for
+    the status ``converged``. ``jackknife``: the cluster jackknife for the
+    covariance (False: the plain cluster sandwich).
+    """
+
+    precision: float | None = 0.005
+    max_spp_factor: int = 16
+    search: object = None
+    refine_step: float = 4.0
+    refine_frac: float = 0.5
+    one_step: float = 8.0
+    corner_z: float = 3.0
+    jackknife: bool = True
+
+    def __post_init__(self):
+        from .search import SearchConfig
+        if self.search is None:
+            object.__setattr__(self, "search", SearchConfig())
+        if self.precision is not None and not (0 <= self.precision < 1):
+            raise ValueError(f"precision must be in [0, 1) (a relative stderr), got {self.precision!r}")
+        if int(self.max_spp_factor) < 1:
+            raise ValueError(f"max_spp_factor must be >= 1, got {self.max_spp_factor!r}")

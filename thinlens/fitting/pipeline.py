@@ -1,0 +1,114 @@
+"""fit(): the algorithm, one step a line; each step lives in its own module of this package."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from .checks import _Problem
+from .config import FitConfig
+from .coords import Coords
+from .diagnostics import _identifiability
+from .level import Level
+from .result import FitResult
+from .run import _Run
+from .scene import _max_blur_px, choose_integrator, scene_depths
+from .stages import _Stages, _corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _starts, _status, _uncertainty
+
+
+
+def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, solver="levenberg-marquardt", mask=None,
+        seed=0, progress=True, exposure="fit", target_filter=None, edges=True, unbiased=True, max_steps=40,
+        rtol=1e-4, atol=1e-7, config: FitConfig | None = None) -> FitResult:
+    """Recover (focus_dist, defocus_angle) of the scene's camera from ``target``.
+
+    ``scene``: a scene from :func:`thinlens.load_scene` (geometry, materials,
+    lights, pose and fov known); ``target``: linear (H, W, C) image of the
+    film's size; ``init``: (focus_dist, defocus_angle) or None for the global
+    search (:mod:`thinlens.search`); ``spp``: samples per pixel of each of the
+    final stage's two renders (default: the scene's sampler, at least 64);
+    ``precision``: the relative stderr wanted on both parameters (default
+    ``config.precision``, 0.5%): the final stage raises its spp up to
+    ``max_spp`` (default ``config.max_spp_factor`` x spp) to reach it, and says
+    so where it cannot; ``solver``: one of :data:`SOLVERS` -- the
+    least-squares solvers run the unbiased Newton refinement (with
+    Levenberg-Marquardt as its fallback), BFGS and Nelder-Mead minimise the
+    noise-corrected loss; ``mask``: optional (H, W) boolean of pixels to use;
+    ``seed``: base Monte Carlo seed (runs are deterministic given it);
+    ``exposure``: "fit" (default: one gain per colour channel between render
+    and target, profiled out) or "fixed"; ``target_filter``: the target's
+    pixel filter where known (a :mod:`thinlens.filters` spec, e.g.
+    "blackman-harris:1.5", Blender Cycles' default), rendered by the fit;
+    ``edges``: passed to the Jacobian;
+    ``unbiased=False``: plain L2 everywhere, for comparison only; ``config``:
+    a :class:`FitConfig`.
+
+    The result's ``status``: ``converged``; ``undetermined`` (the image does
+    not determine a parameter: a near-pinhole image, where angle ~ 0 is the
+    answer and focus_dist is free, or a single depth); ``failed``. Raises
+    ValueError on bad input before any rendering, and
+    :class:`thinlens.render.RenderError` (one line naming the call and lens)
+    when the renderer fails.
+    """
+    from ..render import get_lens, sensor_of
+    config = config or FitConfig()
+    if target_filter is not None:
+        from ..filters import with_target_filter
+        scene = with_target_filter(scene, target_filter)
+    if precision is not None:
+        config = dataclasses.replace(config, precision=precision)
+    p = _Problem.make(scene, target, init=init, spp=spp, max_spp=max_spp, solver=solver, mask=mask, exposure=exposure,
+                      config=config)
+    f0, a0 = get_lens(p.scene)
+    run = _Run(progress, jackknife=config.jackknife)
+    from tqdm import tqdm
+    run.bar = tqdm(desc="fit", unit="it", disable=not progress, leave=False)
+    try:
+        integrator, integrator_note = choose_integrator(p.scene)
+        depths = scene_depths(p.scene)
+        if len(depths) < 16:
+            raise ValueError("scene: the camera sees (almost) no geometry: nothing carries blur")
+        z_lo, z_hi = float(np.percentile(depths, 2)), float(np.percentile(depths, 98))
+        coords = Coords(z_ref=math.sqrt(z_lo * z_hi))
+        full = Level(p.scene, p.target, p.weight, 1, p.fit_gain)
+        starts = _starts(p, full, coords, (z_lo, z_hi), integrator, seed, run)
+        stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, seed=seed, solver=solver,
+                         unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config,
+                         scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, integrator, edges))
+        z = _refine_starts(full, starts, stages, p, seed, run, coords, integrator)
+        z, ok, msg, spp_used = _final(full, z, stages, p, run)
+        lens = coords.to_lens_np(z)
+        if not all(math.isfinite(x) for x in lens):
+            raise FloatingPointError("fit: the solver produced a non-finite estimate")
+        unc = _uncertainty(full, lens, stages, ok, p, spp_used, seed, run, integrator, edges)
+        se = unc["se"]
+        _identifiability(p.scene, lens, se, unc["cov"], unc["gram"], depths, p.warnings)
+        if not unc["paired"]:
+            p.warnings.append("uncertainty: from fresh Jacobians at the estimate (the final stage did not converge)")
+        corner = _corner_gap(full, lens, p, spp_used, seed, run, integrator) if ok else math.nan
+        status = _status(ok, lens, se, _max_blur_px(p.scene, lens, depths), corner, config, p.warnings)
+        precision_met = _precision_met(lens, se, config.precision)
+        if status == "converged" and not precision_met and config.precision:
+            p.warnings.append(f"precision: stderrs {100 * se[0] / lens[0]:.2g}% and {100 * se[1] / lens[1]:.2g}% "
+                              f"miss the goal of {100 * config.precision:.2g}% at {spp_used} spp (max_spp "
+                              f"{p.max_spp}); raise max_spp or lower the goal")
+    except Exception as e:
+        from .. import bridge
+        err = bridge.take_error()
+        if err is not None:
+            raise err from e
+        raise
+    finally:
+        run.bar.close()
+        from ..render import set_lens
+        set_lens(p.scene, focus_dist=f0, defocus_angle=a0)
+    return FitResult(focus_dist=lens[0], defocus_angle=lens[1], focus_dist_stderr=float(se[0]),
+                     defocus_angle_stderr=float(se[1]), status=status, message=f"{msg}; rendered with {integrator_note}",
+                     warnings=p.warnings, covariance=np.asarray(unc["cov"], dtype=float).tolist(),
+                     gains=None if unc["gain"] is None or not p.fit_gain else [float(g) for g in unc["gain"]],
+                     blur_z=unc["blur_z"], corner_z=None if math.isnan(corner) else float(corner),
+                     precision=config.precision, precision_met=precision_met, spp=int(spp_used),
+                     stages=_stage_stats(run), history=run.history, renders=run.renders,
+                     wall_time_s=time.perf_counter() - run.t0)

@@ -1,0 +1,117 @@
+"""Book-keeping of one fit: renderer calls, history, progress, the last evaluation's pieces; the Monte Carlo seeds."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .level import Level
+from .uncertainty import _covariance_of_pair, _noise_covariance, _pair_arrays
+
+
+
+class _Run:
+    """Book-keeping shared by all stages: renderer calls, history, time, progress, the last evaluation."""
+
+    def __init__(self, progress: bool, jackknife: bool = True):
+        self.t0 = time.perf_counter()
+        self.jackknife = jackknife
+        self.renders = 0
+        self.history = []
+        self.stage = ""
+        self.iteration = 0
+        self.bar = None
+        self.last = None  # (kind, (f, a), images, jacobians or None) of the latest renderer call
+        self._last_arrays = None
+        self.step_start = 0  # history index of the current solver step's first evaluation
+
+    def counter(self, level: Level):
+        """Host-side hook of the bridge: every renderer call becomes a history entry."""
+        def count(kind, params, imgs, jacs=None):
+            self.renders += 2 if kind == "pair" else 1
+            r = level.residual(imgs)
+            r = r.mean(axis=0) if kind == "pair" else r
+            self.log(kind, params, float(np.sum(r * r) / level.n_used))
+            self.last = (kind, params, imgs, jacs)
+            self._last_arrays = None
+        return count
+
+    def _pair(self, level: Level):
+        """:func:`_pair_arrays` of the latest call if it was a pair with Jacobians (else None), built once per call."""
+        if self.last is None or self.last[0] != "pair" or self.last[3] is None:
+            return None
+        if self._last_arrays is None:
+            self._last_arrays = _pair_arrays(self.last[3], self.last[2], level.target, level.weight,
+                                             gain=level.gain(self.last[2]))
+        return self._last_arrays
+
+    def pair_covariance(self, level: Level, at):
+        """:func:`covariance_pair` of the latest call if it was a pair with Jacobians (else None), at the lens ``at``.
+
+        ``at`` (focus_dist, defocus_angle): where the covariance is for -- the
+        one-step estimate lies a Newton step from the evaluated lens, and the
+        estimating function's cluster terms are carried there to first order.
+        """
+        arrays = self._pair(level)
+        if arrays is None:
+            return None
+        step = np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
+        return _covariance_of_pair(*arrays, step=step, jackknife=self.jackknife)
+
+    def pair_loss(self, level: Level):
+        """The latest pair call's corrected loss, its Monte Carlo variance and Newton decrement (else None).
+
+        Loss L = mean((I_a - T)(I_b - T)) (no variance term). Its variance,
+        per pixel m^2 (s_a^2 + s_b^2) + s_a^2 s_b^2 with m the mean residual,
+        is estimated from m ~ (r_a + r_b) / 2 and s_a^2 + s_b^2 ~ (r_a - r_b)^2.
+        The decrement g^T A^+ g / 2 (per pixel) of the estimating equation is
+        the loss reduction that Newton's quadratic model predicts to the root.
+        """
+        arrays = self._pair(level)
+        if arrays is None:
+            return None
+        Ja, Jb, ra, rb = arrays
+        n = level.n_used
+        d2 = (ra - rb) ** 2
+        var = float(np.sum(0.25 * (ra + rb) ** 2 * d2 + 0.25 * d2 ** 2)) / n ** 2
+        g = np.einsum("hwck,hwc->k", Jb, ra) + np.einsum("hwck,hwc->k", Ja, rb)
+        A = np.einsum("hwck,hwcl->kl", Ja, Jb)
+        lam, vec = np.linalg.eigh(A + A.T)
+        inv = np.where(lam > 1e-12 * max(float(lam.max()), 1e-300), 1.0 / np.where(lam > 0, lam, 1.0), 0.0)
+        decrement = 0.5 * float(g @ (vec * inv) @ vec.T @ g) / n
+        return float(np.sum(ra * rb)) / n, var, decrement
+
+    def noise_covariance(self, level: Level):
+        """:func:`_noise_covariance` of the latest call if it was a pair with Jacobians (else None)."""
+        arrays = self._pair(level)
+        return None if arrays is None else _noise_covariance(*arrays)
+
+    def pair_terms(self, level: Level):
+        """Per-pixel terms (H, W) of the latest pair call's corrected loss: sum over channels of r_a r_b (else None)."""
+        arrays = self._pair(level)
+        return None if arrays is None else (arrays[2] * arrays[3]).sum(axis=-1)
+
+    def log(self, kind, params, loss):
+        self.history.append(dict(stage=self.stage, iteration=int(self.iteration), kind=kind,
+                                 params=[float(params[0]), float(params[1])], loss=float(loss),
+                                 renders=int(self.renders), wall_time=float(time.perf_counter() - self.t0)))
+
+    def step_started(self):
+        self.step_start = len(self.history)
+
+    def step_done(self, params):
+        """A solver step ended at the estimate ``params`` (lens): its evaluations carry it."""
+        for e in self.history[self.step_start:]:
+            e["estimate"] = [float(params[0]), float(params[1])]
+        self.step_start = len(self.history)
+        self.iteration += 1
+        if self.bar is not None:
+            loss = self.history[-1]["loss"] if self.history else float("nan")
+            self.bar.set_postfix_str(f"{self.stage}: f={params[0]:.4g} a={params[1]:.4g} loss={loss:.3g}")
+            self.bar.update(1)
+
+
+
+def _seeds(seed: int, k: int) -> int:
+    import mitsuba as mi
+    return int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, k)[0])

@@ -1,0 +1,320 @@
+"""The fit's stages after the checks: starts, unbiased refinement, final stage with the precision goal, uncertainty, status."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .checks import _Problem
+from .config import FitConfig
+from .coords import Coords
+from .diagnostics import _blur_warning
+from .level import Level
+from .objectives import _estimating, _loss_corrected, _loss_plain, _residual_single
+from .ranking import AMBIGUOUS, _rank, _rank_gap
+from .result import PARAMS
+from .run import _Run, _seeds
+from .solve import _moved_less_than, _solve
+from .stopping import _within_noise
+from .uncertainty import covariance
+
+
+
+def _scale(level, z, coords, spp, seed, run, integrator, edges):
+    """The residual's Gauss-Newton scale c = |J_z|_F / sqrt(2) (normalised per pixel) at ``z``.
+
+    Residuals are divided by c (and losses by c^2) so that solver damping and
+    tolerances are scale-free; one Jacobian at the coarse level, shared by all stages.
+    """
+    from ..render import jacobian
+    f, a = coords.to_lens_np(z)
+    kw = {} if edges is True else {"edges": edges}
+    _, jac = jacobian(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=_seeds(seed, 1),
+                      integrator=integrator, **kw)
+    run.renders += 1
+    Jz = np.einsum("hwck,kl->hwcl", jac.astype(np.float64) * level.weight[..., None], coords.dlens_dz(z))
+    c = math.sqrt(float(np.sum(Jz * Jz)) / level.n_used / 2.0)
+    return c if c > 0 and math.isfinite(c) else 1.0
+
+
+
+@dataclass
+class _Stages:
+    """The solver runs of one fit: a local solve, and the unbiased refinement at full resolution."""
+
+    run: _Run
+    coords: Coords
+    integrator: object
+    edges: object
+    seed: int
+    solver: str
+    unbiased: bool
+    max_steps: int
+    rtol: float
+    atol: float
+    scale: float
+    config: FitConfig = None
+
+    #: Longest Newton step (internal units: relative inverse focus, log tan(angle/2)).
+    MAX_MOVE = 0.5
+
+    @property
+    def least_squares(self) -> bool:
+        return self.solver in ("levenberg-marquardt", "gauss-newton")
+
+    @property
+    def paired(self) -> bool:
+        """Refinement by Gauss-Newton on the paired residual (least-squares solvers, noise correction on)."""
+        return self.least_squares and self.unbiased
+
+    def _args(self, level, ctl, k):
+        import jax.numpy as jnp
+        return (jnp.asarray(ctl), jnp.asarray(self.coords.z_ref), jnp.asarray(level.target),
+                jnp.asarray(level.weight), jnp.asarray(k), jnp.asarray(level.fit_gain))
+
+    def _renderer(self, level):
+        from ..bridge import Renderer
+        return Renderer(level.scene, integrator=self.integrator, edges=self.edges, counter=self.run.counter(level))
+
+    def local(self, level, z, spp, k, name, *, rtol=None, settled=None, solver=None, max_steps=None):
+        """The chosen solver on a deterministic objective (common random numbers within the stage).
+
+        Least squares: one render and its exact derivative. Scalar minimisers:
+        the corrected loss of two half-spp renders (or the plain loss with
+        ``unbiased=False``).
+        """
+        solver = solver or self.solver
+        seeds = (_seeds(self.seed, 2 * k), _seeds(self.seed, 2 * k + 1))
+        r = self._renderer(level)
+        n = level.n_used
+        if solver in ("levenberg-marquardt", "gauss-newton"):
+            fn, args = _residual_single, self._args(level, r.ctl(seeds[0], seeds[0], spp), 1 / math.sqrt(n) / self.scale)
+        else:
+            c2 = 1.0 if solver == "nelder-mead" else self.scale ** 2
+            if self.unbiased:
+                fn, args = _loss_corrected, self._args(level, r.ctl(seeds[0], seeds[1], max(1, spp // 2)), 1 / n / c2)
+            else:
+                fn, args = _loss_plain, self._args(level, r.ctl(seeds[0], seeds[0], spp), 1 / n / c2)
+        settled = settled or _moved_less_than(1e-4)
+        return _solve(solver, fn, z, args, max_steps=max_steps or self.max_steps, rtol=rtol or self.rtol, atol=self.atol,
+                      run=self.run, stage=name, coords=self.coords, settled=settled)
+
+    def refine(self, level, z, spp, k, name, *, frac, each=None, one_step=0.0, floor=None, ends=()):
+        """Unbiased refinement at ``spp``, ending when a step moves less than ``frac`` standard errors.
+
+        Least-squares solvers: Newton's method (optimistix.Newton) on the
+        estimating equation of :func:`_estimating` (two independent renders of
+        ``each`` spp, default spp/2, each residual with the other's Jacobian:
+        unbiased root),
+        falling back to Levenberg-Marquardt if it runs off. Scalar minimisers,
+        and ``unbiased=False``: :meth:`local`.
+        """
+        if not self.paired:
+            return self.local(level, z, spp, k, name)
+        seeds = (_seeds(self.seed, 2 * k), _seeds(self.seed, 2 * k + 1))
+        r = self._renderer(level)
+        args = self._args(level, r.ctl(seeds[0], seeds[1], each or max(1, spp // 2)), 1 / (level.n_used * self.scale ** 2))
+        def newton(z0, stage, floor=None, ends=()):
+            settled = _within_noise(self.run, level, self.coords, frac, one_step=one_step, floor=floor, ends=ends)
+            zr, ok, msg = _solve("newton", _estimating(), z0, args, max_steps=min(self.max_steps, 12), rtol=self.rtol,
+                                 atol=self.atol, run=self.run, stage=stage, coords=self.coords,
+                                 max_move=self.MAX_MOVE, settled=settled)
+            if settled.dropped:
+                return None, False, f"{stage}: dropped ({settled.dropped})"
+            if ok and settled.mean is not None:
+                return settled.mean, ok, f"{msg} (circling within the noise: the mean of its last iterates)"
+            return zr, ok, msg
+        zr, ok, msg = newton(z, name, floor, ends)
+        if ok or zr is None:
+            return zr, ok, msg
+        # Newton ran off: Levenberg-Marquardt (damped, but on the biased plain loss) finds the
+        # basin again, and Newton from there the unbiased root.
+        z2, _, msg2 = self.local(level, z, spp, k + 1, f"{name}-damped", solver="levenberg-marquardt")
+        z3, ok3, msg3 = newton(z2, f"{name}-again")
+        return (z3, ok3, f"{msg}; {msg2}; {msg3}") if ok3 else (z2, False, f"{msg}; {msg2}; {msg3}")
+
+
+
+def _starts(p: _Problem, full: Level, coords, depth_range, integrator, seed, run) -> list:
+    """Where the refinement starts: ``init``, or the global search's starts (best first)."""
+    if p.init is not None:
+        return [coords.to_internal(*p.init)]
+    from ..render import film_size, sensor_of
+    from .search import global_search
+    x_fov = float(np.asarray(sensor_of(p.scene).x_fov).ravel()[0])
+    pixel_tan = 2 * math.tan(math.radians(x_fov) / 2) / film_size(p.scene)[1]
+    found = global_search(p.scene, p.target, p.weight, coords, depth_range, pixel_tan, integrator=integrator,
+                          fit_gain=p.fit_gain, seed=seed, run=run, config=p.config.search)
+    return found.starts
+
+
+
+def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, integrator):
+    """The starts at full resolution and spp/4 with common seeds; the best by the corrected loss (its runner-up
+    named in a warning when within noise)."""
+    spp_b = max(8, p.spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
+    cfg = p.config
+    zs, floor, scored = [], None, []
+    for ci, z in enumerate(starts):
+        zr, ok_b, _ = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=cfg.refine_frac,
+                                    one_step=cfg.refine_step, floor=floor, ends=zs)
+        if zr is None:
+            continue
+        zs.append(zr)
+        pl = run.pair_loss(full)
+        scored.append(run.pair_terms(full) if ok_b else None)
+        if pl is not None and (floor is None or pl[0] < floor[0]):
+            floor = pl
+    if not zs:
+        return starts[0]
+    if len(zs) == 1:
+        return zs[0]
+    # The refinements' last evaluations share their seeds: common-random-number losses already paid
+    # for. Where they do not separate the candidates by AMBIGUOUS standard errors, two fresh renders
+    # at each end at twice the spp decide (_rank).
+    gap = -math.inf
+    if all(t is not None for t in scored):
+        ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)), key=lambda r: r[0])
+        gap = _rank_gap(ranked, full)
+    if gap < AMBIGUOUS:
+        ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
+        gap = _rank_gap(ranked, full)
+    a0_, a1_ = coords.to_lens_np(ranked[0][1]), coords.to_lens_np(ranked[1][1])
+    rel = abs(a0_[0] - a1_[0]) / a0_[0] + abs(a0_[1] - a1_[1]) / a0_[1]
+    if gap < AMBIGUOUS and rel > 0.02:
+        p.warnings.append(f"ambiguous: a second solution focus_dist={a1_[0]:.4g}, defocus_angle={a1_[1]:.4g} "
+                          f"fits within noise ({gap:.1f} standard errors worse); "
+                          f"the twin on the other side of a depth is not ruled out by this image")
+    return ranked[0][1]
+
+
+
+def _final(full, z, stages, p: _Problem, run):
+    """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met.
+
+    Each round's stderrs split into the target's part, which more renders do
+    not shrink, and the renders' Monte Carlo part (:func:`_noise_covariance`),
+    which falls as 1/spp: the next spp is the power-of-two multiple predicted
+    to meet the goal, within ``max_spp``. Returns (z, ok, message, spp).
+    """
+    cfg, spp = p.config, p.spp
+    for rnd in range(4):
+        stage = "final" if rnd == 0 else f"final{rnd}"
+        z, ok, msg = stages.refine(full, z, spp, 40 + 2 * rnd, stage, frac=0.25, each=spp, one_step=cfg.one_step)
+        if not ok or not cfg.precision or not stages.paired:
+            return z, ok, msg, spp
+        lens = np.array(stages.coords.to_lens_np(z))
+        total = run.pair_covariance(full, at=lens)
+        noise = run.noise_covariance(full)
+        if total is None or noise is None:
+            return z, ok, msg, spp
+        var, mc = np.diag(total[0]), np.clip(np.diag(noise), 0, None)
+        goal = (0.9 * cfg.precision * lens) ** 2
+        short = var > (cfg.precision * lens) ** 2
+        if not np.any(short) or not np.all(np.isfinite(var)):
+            return z, ok, msg, spp
+        own = np.clip(var - mc, 0, None)  # the target's noise (and any misfit): not the renders'
+        if np.all(mc[short] < 0.25 * var[short]):
+            i = int(np.argmax(np.where(short, var / goal, 0)))
+            p.warnings.append(f"precision: the target's own noise limits {PARAMS[i]} to a stderr of about "
+                              f"{100 * math.sqrt(own[i]) / abs(lens[i]):.2g}%: more samples cannot reach "
+                              f"{100 * cfg.precision:.2g}%")
+            return z, ok, msg, spp
+        with np.errstate(divide="ignore"):
+            need = float(np.max(np.where(goal > own, mc * spp / np.maximum(goal - own, 1e-300), np.inf)))
+        nxt = min(p.max_spp, spp * 2 ** max(1, math.ceil(math.log2(min(max(need / spp, 1.0), 2.0 ** 20)))))
+        if nxt <= spp:
+            return z, ok, msg, spp
+        spp = nxt
+    return z, ok, msg, spp
+
+
+
+def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, integrator, edges) -> dict:
+    """Covariance of the estimate (the final pair's cluster jackknife; fresh Jacobians after a failed stage),
+    its stderrs, J^T J, the exposure gain and the blur score."""
+    cov, gram = (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None)
+    paired = cov is not None
+    gain = full.gain(run.last[2]) if paired else None
+    if cov is None:
+        from ..render import jacobian, render
+        kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
+        if edges is not True:
+            kw["edges"] = edges
+        _, jac = jacobian(p.scene, seed=_seeds(seed, 50), **kw)
+        _, jac2 = jacobian(p.scene, seed=_seeds(seed, 52), **kw)
+        img = render(p.scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
+                     integrator=integrator)
+        run.renders += 3
+        gain = full.gain(img)
+        jac, jac2 = (j.astype(np.float64) * gain[:, None] for j in (jac, jac2))
+        cov = covariance(jac, full.residual(img), p.weight, jac2)
+        gram = np.einsum("hwck,hwcl->kl", jac * p.weight[..., None], jac2 * p.weight[..., None])
+        gram = 0.5 * (gram + gram.T)
+    se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
+    blur_z = _blur_warning(run, full, gain, p.warnings) if paired else None  # needs the final pair
+    return dict(cov=cov, gram=gram, se=se, gain=gain, paired=paired, blur_z=blur_z)
+
+
+
+def _corner_gap(full, lens, p: _Problem, spp, seed, run, integrator) -> float:
+    """How many standard errors the no-blur image's corrected loss lies above the estimate's.
+
+    The no-blur corner is a stationary point of every loss (the image's
+    derivative in the angle vanishes there), where a solver "converges"
+    whatever the data say: the estimate counts only if the data prefer it. The
+    estimate's loss is the final pair's; the pinhole's, two renders at spp/4
+    with fresh seeds (independent of the final pair: their variances add).
+    """
+    from ..render import render
+    est = run.pair_loss(full)
+    if est is None:
+        return math.nan
+    spp = max(2, spp // 4)
+    pair = np.stack([render(p.scene, focus_dist=lens[0], defocus_angle=0.0, spp=spp, seed=_seeds(seed, 60 + i),
+                            integrator=integrator) for i in (0, 1)])
+    run.renders += 2
+    ra, rb = full.residual(pair)
+    run.stage, run.iteration = "corner", 0
+    loss = float(np.sum(ra * rb)) / full.n_used
+    d2 = (ra - rb) ** 2
+    var = float(np.sum(0.25 * (ra + rb) ** 2 * d2 + 0.25 * d2 ** 2)) / full.n_used ** 2
+    run.log("corrected", (lens[0], 0.0), loss)
+    sd = math.sqrt(var + est[1])
+    return (loss - est[0]) / sd if sd > 0 else math.inf
+
+
+
+def _status(ok, lens, se, blur_px, corner, config: FitConfig, warnings) -> str:
+    """converged / undetermined / failed (see :func:`fit`), with a warning saying why where not converged."""
+    if not ok:
+        return "failed"
+    if blur_px < 0.5:
+        return "undetermined"  # _identifiability has said so: a near-pinhole image
+    if not (corner > config.corner_z):
+        warnings.append(f"undetermined: the data do not prefer this blur to none (the no-blur image's loss is "
+                        f"{corner:.1f} standard errors above the estimate's, under {config.corner_z:g})")
+        return "undetermined"
+    if not all(math.isfinite(e) and e < abs(v) for e, v in zip(se, lens)):
+        return "undetermined"  # _identifiability names the parameter
+    return "converged"
+
+
+
+def _precision_met(lens, se, precision) -> bool:
+    return bool(precision) and all(math.isfinite(e) and e <= precision * abs(v) for e, v in zip(se, lens))
+
+
+
+def _stage_stats(run) -> list:
+    """Per stage: evaluations, renderer calls and seconds, from the history (stages in order of first use)."""
+    out, prev_r, prev_t = {}, 0, 0.0
+    for e in run.history:
+        name = e["stage"].rstrip("0123456789") or e["stage"]
+        s = out.setdefault(name, dict(stage=name, evaluations=0, renders=0, seconds=0.0))
+        s["evaluations"] += 1
+        s["renders"] += e["renders"] - prev_r
+        s["seconds"] += e["wall_time"] - prev_t
+        prev_r, prev_t = e["renders"], e["wall_time"]
+    return list(out.values())

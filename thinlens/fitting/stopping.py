@@ -1,0 +1,103 @@
+"""When a paired Newton stage has settled: steps within the Monte Carlo noise, two-cycles, hopeless candidates."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .coords import Coords
+from .level import Level
+from .run import _Run
+from .solve import _dist
+
+
+#: Two iterates closer than this (internal units: relative inverse focus, log tan) are one root.
+SAME_ROOT = 5e-2
+
+
+
+def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
+                  one_step=0.0, floor=None, ends=(), near=SAME_ROOT):
+    """A ``settled`` test for the paired Newton stages, from the Monte Carlo covariance of the last evaluation.
+
+    The standard errors here are the noise's alone (:func:`_noise_covariance`):
+    far from the root the sandwich also carries the misfit's spread. Settled
+    when the last step moved both parameters by less than ``frac`` of
+    their standard errors; when the iterate comes back to within ``frac``
+    standard errors of where it was two steps before; or when the last
+    ``window`` iterates stay within ``band`` standard errors: with fixed seeds
+    the render is piecewise constant in the lens (samples cross silhouettes),
+    and Newton may circle its root within the noise instead of landing on it
+    (a two-cycle, on spheres.xml at spp/4); the mean of the last two, or of
+    the window's, iterates (internal units) is then left in ``settled.mean``
+    as the stage's result.
+
+    ``one_step`` > 0: the stage ends at its first step that moves both
+    parameters by less than ``one_step`` standard errors (``frac`` is then
+    not used), and the point that step reaches is the result. This is the
+    one-step estimator (Le Cam): from a point already within a few standard
+    errors of the root, one Newton step of an unbiased estimating equation has
+    the root's first-order error, and what it leaves is second order in the
+    step (at a few standard errors of a fraction of a percent, far below one
+    standard error). The evaluation that would only confirm it is saved; a
+    longer step (the stage started further out) is taken and tested again
+    from where it lands.
+
+    ``floor`` (:meth:`_Run.pair_loss`) of the best candidate so far, at the
+    same seeds: after its first evaluation a candidate that cannot reach it
+    (:func:`_hopeless`) ends its stage, and one whose iterate comes within
+    ``near`` (internal units) of an earlier candidate's root in ``ends`` is
+    that candidate (one basin at full resolution, two ends at the coarse
+    level); ``settled.dropped`` then says why.
+    """
+    seen, seen_z = [], []
+
+    def settled(y_prev, y):
+        a, b = np.array(coords.to_lens_np(y_prev)), np.array(coords.to_lens_np(y))
+        seen.append(b)
+        seen_z.append(np.asarray(y, dtype=np.float64))
+        if len(seen) == 1 and floor is not None and _hopeless(run.pair_loss(level), floor):
+            settled.dropped = "its Newton model cannot reach the best loss so far"
+            return True
+        if any(_dist(y, e) < near for e in ends):
+            settled.dropped = "it went to the root of an earlier candidate"
+            return True
+        if _dist(y, y_prev) < xtol:
+            return True
+        cov = run.noise_covariance(level)
+        if cov is None:
+            return False
+        se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(2, np.inf)
+        if np.all(np.abs(b - a) < (one_step if one_step > 0 else frac) * se):
+            return True
+        if len(seen) >= 3 and np.all(np.abs(seen[-1] - seen[-3]) < frac * se):
+            # back where it was two steps ago: a two-cycle around the root (fixed seeds make the
+            # render piecewise constant); the root lies between its two points
+            settled.mean = np.mean(seen_z[-2:], axis=0)
+            return True
+        recent = np.array(seen[-window:])
+        if len(recent) == window and bool(np.all(np.ptp(recent, axis=0) < band * se)):
+            settled.mean = np.mean(seen_z[-window:], axis=0)
+            return True
+        return False
+    settled.mean = None
+    settled.dropped = None
+    return settled
+
+
+#: A further candidate is dropped at its first evaluation when even the loss its Newton model
+#: predicts at its root exceeds the best refined candidate's by DROP_SE Monte Carlo standard
+#: errors of the difference and by the ratio DROP_RATIO (the ratio keeps twins, whose losses
+#: differ by a few percent, when a target from another renderer leaves a large common misfit).
+DROP_RATIO, DROP_SE = 1.25, 3.0
+
+
+
+def _hopeless(this, floor) -> bool:
+    """Whether a candidate's pair loss ``this`` (see _Run.pair_loss) cannot come down to ``floor``."""
+    if this is None or floor is None:
+        return False
+    loss, var, decrement = this
+    best, best_var, _ = floor
+    optimistic = loss - decrement
+    return optimistic - best > DROP_SE * math.sqrt(var + best_var) and optimistic > DROP_RATIO * max(best, 0.0)
