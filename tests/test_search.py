@@ -32,7 +32,7 @@ def test_score_gap_is_a_standard_normal_where_two_lenses_fit_alike():
     """The difference's standard error from one pair: z of two equally good lenses, over 400 draws, sd ~1.
 
     Simulated residuals: a common misfit m, render noise sigma per pixel, with common random numbers
-    (the two lenses' noise correlated 0.8). The formula's z had sd 0.97-1.06 over seeds 0-3; bound 0.8-1.25.
+    (the two lenses' noise correlated 0.8). The formula's z had sd 0.99-1.05 over seeds 0-3; bound 0.8-1.25.
     """
     rng = np.random.default_rng(0)
     P, C, zs = 600, 3, []

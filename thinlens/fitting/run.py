@@ -6,7 +6,7 @@ import time
 import numpy as np
 
 from .level import Level
-from .uncertainty import _covariance_of_pair, _noise_covariance, _pair_arrays
+from .uncertainty import _covariance_of_pair, _noise_covariance, _pair_arrays, pair_variance
 
 
 
@@ -61,9 +61,8 @@ class _Run:
     def pair_loss(self, level: Level):
         """The latest pair call's corrected loss, its Monte Carlo variance and Newton decrement (else None).
 
-        Loss L = mean((I_a - T)(I_b - T)) (no variance term). Its variance,
-        per pixel m^2 (s_a^2 + s_b^2) + s_a^2 s_b^2 with m the mean residual,
-        is estimated from m ~ (r_a + r_b) / 2 and s_a^2 + s_b^2 ~ (r_a - r_b)^2.
+        Loss L = mean((I_a - T)(I_b - T)) (no variance term), its Monte Carlo
+        variance from :func:`pair_variance`.
         The decrement g^T A^+ g / 2 (per pixel) of the estimating equation is
         the loss reduction that Newton's quadratic model predicts to the root.
         """
@@ -72,8 +71,7 @@ class _Run:
             return None
         Ja, Jb, ra, rb = arrays
         n = level.n_used
-        d2 = (ra - rb) ** 2
-        var = float(np.sum(0.25 * (ra + rb) ** 2 * d2 + 0.25 * d2 ** 2)) / n ** 2
+        var = pair_variance(ra, rb) / n ** 2
         g = np.einsum("hwck,hwc->k", Jb, ra) + np.einsum("hwck,hwc->k", Ja, rb)
         A = np.einsum("hwck,hwcl->kl", Ja, Jb)
         lam, vec = np.linalg.eigh(A + A.T)

@@ -190,17 +190,14 @@ class Scores:
         """(loss_i - loss_j) / its Monte Carlo standard error.
 
         Per pixel, d = x_a x_b - y_a y_b (x of lens i, y of lens j, a and b
-        the two seeds). With Dx = x_a - x_b (twice the noise), its variance is
-        e^2 + (Dx^2 - Dy^2)^2 / 8 with e = ((x_a + x_b) Dx - (y_a + y_b) Dy) / 2:
-        the linear and the product terms of the noise, summed over channels.
-        Common random numbers make Dx and Dy alike, and the difference's
-        noise small, where the two lenses render alike.
+        the two seeds); its variance is estimated by e^2, e = (x_a^2 - x_b^2 -
+        y_a^2 + y_b^2) / 2 summed over channels (:func:`pair_variance`).
+        Common random numbers make the two lenses' terms alike, and the
+        difference's noise small, where they render alike.
         """
+        from .uncertainty import pair_variance
         (xa, xb), (ya, yb) = self.r[i], self.r[j]
-        dx, dy = xa - xb, ya - yb
-        e = 0.5 * np.sum((xa + xb) * dx - (ya + yb) * dy, axis=-1)
-        q = np.sum(dx * dx - dy * dy, axis=-1)
-        var = float(np.sum(e * e + q * q / 8.0))
+        var = pair_variance(xa, xb, ya, yb)
         diff = float(np.sum(xa * xb) - np.sum(ya * yb))
         return diff / math.sqrt(var) if var > 0 else (math.inf if diff > 0 else -math.inf if diff < 0 else 0.0)
 

@@ -17,7 +17,7 @@ from .result import PARAMS
 from .run import _Run, _seeds
 from .solve import _moved_less_than, _solve
 from .stopping import _within_noise
-from .uncertainty import covariance
+from .uncertainty import covariance, pair_variance
 
 
 
@@ -278,8 +278,7 @@ def _corner_gap(full, lens, p: _Problem, spp, seed, run, integrator) -> float:
     ra, rb = full.residual(pair)
     run.stage, run.iteration = "corner", 0
     loss = float(np.sum(ra * rb)) / full.n_used
-    d2 = (ra - rb) ** 2
-    var = float(np.sum(0.25 * (ra + rb) ** 2 * d2 + 0.25 * d2 ** 2)) / full.n_used ** 2
+    var = pair_variance(ra, rb) / full.n_used ** 2
     run.log("corrected", (lens[0], 0.0), loss)
     sd = math.sqrt(var + est[1])
     return (loss - est[0]) / sd if sd > 0 else math.inf

@@ -171,3 +171,19 @@ def _sandwich(A, B):
         except np.linalg.LinAlgError:
             return np.full((2, 2), np.inf)
     return Ai @ B @ Ai
+
+
+def pair_variance(ra, rb, qa=None, qb=None) -> float:
+    """Monte Carlo variance of sum(r_a r_b) over pixels (or of sum(r_a r_b - q_a q_b): two lenses, one pair of seeds).
+
+    Per pixel e = (r_a^2 - r_b^2) / 2 (minus the same of q), summed over the
+    last axis (channels): with r = m + noise, E e^2 = m^2 (s_a^2 + s_b^2) +
+    s_a^2 s_b^2 (for Gaussian noise), the variance of r_a r_b: its linear
+    and its product terms at once. Pixels are independent (a box pixel filter,
+    or the importance-sampled filters).
+    """
+    e = 0.5 * (ra * ra - rb * rb)
+    if qa is not None:
+        e = e - 0.5 * (qa * qa - qb * qb)
+    e = e.sum(axis=-1)
+    return float(np.sum(e * e))
