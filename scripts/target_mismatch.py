@@ -47,7 +47,7 @@ def main(argv=None):
     import numpy as np
 
     import thinlens as tl
-    from thinlens.fitting.diagnostics import BLUR_Z
+    BLUR_Z = tl.FitConfig().blur_z
     from thinlens.scenes import builtin_twin, camera_dict, example_path, with_sensor
 
     print("| scene (truth) | stderr ratio, gain fitted / fixed: focus_dist | defocus_angle |")

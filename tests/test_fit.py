@@ -161,16 +161,17 @@ def test_a_candidate_that_cannot_reach_the_best_loss_is_dropped():
     from thinlens.fitting.stopping import _hopeless
     best = (1.0e-4, 1e-12, 0.0)  # (loss, Monte Carlo variance, decrement)
     # far worse even after the predicted reduction: dropped
-    assert _hopeless((9e-4, 1e-12, 5e-4), best)
+    drop = (tl.FitConfig().drop_ratio, tl.FitConfig().drop_se)
+    assert _hopeless((9e-4, 1e-12, 5e-4), best, *drop)
     # worse now, but its model reaches the best loss: kept
-    assert not _hopeless((9e-4, 1e-12, 8.5e-4), best)
+    assert not _hopeless((9e-4, 1e-12, 8.5e-4), best, *drop)
     # a twin a few percent worse, with tiny noise: kept by the ratio
-    assert not _hopeless((1.03e-4, 1e-14, 0.0), best)
+    assert not _hopeless((1.03e-4, 1e-14, 0.0), best, *drop)
     # worse by the ratio but within noise: kept
-    assert not _hopeless((2e-4, 1e-8, 0.0), best)
+    assert not _hopeless((2e-4, 1e-8, 0.0), best, *drop)
     # a perfect fit (loss ~ 0): the noise test decides
-    assert _hopeless((5e-5, 1e-14, 0.0), (-1e-7, 1e-14, 0.0))
-    assert not _hopeless(None, best) and not _hopeless((1.0, 0.0, 0.0), None)
+    assert _hopeless((5e-5, 1e-14, 0.0), (-1e-7, 1e-14, 0.0), *drop)
+    assert not _hopeless(None, best, *drop) and not _hopeless((1.0, 0.0, 0.0), None, *drop)
 
 
 def test_nelder_mead_stage_ends_when_its_simplex_has_shrunk_not_when_its_best_vertex_rests():
@@ -301,7 +302,8 @@ def test_blur_score_test_is_null_on_noise_and_flags_a_depth_independent_blur():
     variance 0.3 px^2 (one explicit heat step): z far below -BLUR_Z (measured -13.8), and the
     one-step estimate of the variance near 0.3 (measured 0.300).
     """
-    from thinlens.fitting.diagnostics import BLUR_Z, _laplacian, blur_misfit
+    from thinlens.fitting.diagnostics import _laplacian, blur_misfit
+    BLUR_Z = tl.FitConfig().blur_z
     h, w = 96, 128
     y, x = np.mgrid[0:h, 0:w] / 1.7  # detail at a few pixels, as the examples' textures
     base = (1.0 + 0.5 * np.sin(x) * np.cos(1.3 * y) + 0.3 * np.sin(2.1 * x + 0.7 * y))[..., None] * [1.0, 0.8, 0.6]

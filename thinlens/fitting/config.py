@@ -33,6 +33,23 @@ class FitConfig:
     no-blur image by this many standard errors of their loss difference for
     the status ``converged``. ``jackknife``: the cluster jackknife for the
     covariance (False: the plain cluster sandwich).
+
+    ``ambiguous``: two refined starts whose corrected losses differ by less
+    than this many standard errors are within noise (a warning names the
+    runner-up). ``drop_ratio``, ``drop_se``: a further start is dropped at its
+    first evaluation when even its Newton model's predicted loss exceeds the
+    best start's by ``drop_se`` standard errors and by the ratio
+    ``drop_ratio`` (the ratio keeps twins, whose losses differ by a few
+    percent, when another renderer's target leaves a large common misfit).
+    ``same_root``: iterates closer than this (internal units: relative inverse
+    focus, log tan) are one root. ``max_move``: the longest Newton step
+    (internal units), so that one noisy Jacobian cannot throw the iterate away.
+    ``lm_step0``: Levenberg-Marquardt's first trust-region step 1/lambda_0 on
+    residuals scaled to J^T J ~ 2 (optimistix's 1 damped the weak direction of
+    the valley of equal blur; 1e3 threw fits from a poor start far off).
+    ``blur_z``: a warning when the score test of a depth-independent blur
+    (another pixel filter) is beyond this many standard errors (under a
+    correct model it is centred, with sd about 1.4 on the examples).
     """
 
     precision: float | None = 0.005
@@ -43,6 +60,13 @@ class FitConfig:
     one_step: float = 8.0
     corner_z: float = 3.0
     jackknife: bool = True
+    ambiguous: float = 3.0
+    drop_ratio: float = 1.25
+    drop_se: float = 3.0
+    same_root: float = 5e-2
+    max_move: float = 0.5
+    lm_step0: float = 10.0
+    blur_z: float = 5.0
 
     def __post_init__(self):
         from .search import SearchConfig

@@ -9,10 +9,6 @@ from .scene import _max_blur_px
 from .uncertainty import _cluster_sums
 
 
-#: A warning when the score test of a lens-independent blur (:func:`blur_misfit`) is beyond
-#: BLUR_Z standard errors. Under a correct model it is centred, but wider than a standard normal:
-#: sd 1.36 and |z| up to 4.3 over 24 fits of the examples (``scripts/target_mismatch.py``).
-BLUR_Z = 5.0
 
 
 
@@ -55,11 +51,11 @@ def blur_misfit(Ja, Jb, ra, rb, Ia, Ib, weight):
 
 
 
-def _blur_warning(run, level, gain, warnings):
-    """:func:`blur_misfit` of the last pair evaluation, with a warning beyond BLUR_Z. Returns z."""
+def _blur_warning(run, level, gain, warnings, limit):
+    """:func:`blur_misfit` of the last pair evaluation, with a warning beyond ``limit`` standard errors. Returns z."""
     imgs = np.asarray(run.last[2], dtype=np.float64) * gain
     z, s2 = blur_misfit(*run._pair(level), imgs[0], imgs[1], level.weight)
-    if abs(z) <= BLUR_Z:
+    if abs(z) <= limit:
         return z
     size = f"; about a Gaussian of {math.sqrt(s2):.2g} px" if z < 0 and s2 > 0 else ""
     which = (f"blurrier than renders of the scene by a blur that is the same at every depth{size}: another "

@@ -9,13 +9,6 @@ from .level import gains
 from .uncertainty import _cap
 
 
-#: Levenberg-Marquardt's initial trust-region step size, 1 / lambda_0, for residuals scaled so
-#: that J^T J has trace ~2 (see _scale). optimistix starts at lambda_0 = 1, which damps the weak
-#: direction of the valley of equal blur: the coarse stage crawled and used all its iterations.
-#: lambda_0 = 1e-3 (near Gauss-Newton from the first step) threw fits from a poor init, (8, 1)
-#: for a truth of (4.5, 2.5) in scripts/error_vs_time.py, out to focus_dist 160; 0.1 keeps that
-#: fit and most of the speed.
-LM_STEP0 = 10.0
 
 
 

@@ -33,9 +33,6 @@ def _rank(level, zs, spp, seed, k, coords, integrator, run):
     return out
 
 
-#: Two refined candidates whose corrected losses differ by less than AMBIGUOUS standard errors
-#: of the difference are within noise: the fit warns that the runner-up is not ruled out.
-AMBIGUOUS = 3.0
 
 
 

@@ -6,7 +6,7 @@ import functools
 import numpy as np
 
 from .coords import Coords
-from .objectives import LM_STEP0, _optimistix_solver
+from .objectives import _optimistix_solver
 from .run import _Run
 
 
@@ -45,7 +45,7 @@ def _reuse_static(state, key):
 
 
 def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, coords: Coords, settled,
-           max_move=None):
+           max_move=None, lm_step0=None):
     """Manual optimistix stepping, one history entry per iteration. Returns (z, ok, message).
 
     ``settled(y_prev, y)`` ends the stage when it returns True: optimistix's own
@@ -72,8 +72,10 @@ def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, 
                           (name, rtol, atol, fn, jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), args)))
     if name == "levenberg-marquardt":
         import equinox as eqx
+        from .config import FitConfig
+        lm_step0 = FitConfig().lm_step0 if lm_step0 is None else lm_step0
         state = eqx.tree_at(lambda s: s.search_state.step_size, state,
-                            jnp.asarray(LM_STEP0, dtype=state.search_state.step_size.dtype))
+                            jnp.asarray(lm_step0, dtype=state.search_state.step_size.dtype))
     result = optx.RESULTS.successful
     done = False
     run.stage, run.iteration = stage, 0

@@ -12,7 +12,7 @@ from .coords import Coords
 from .diagnostics import _blur_warning
 from .level import Level
 from .objectives import _estimating, _loss_corrected, _loss_plain, _residual_single
-from .ranking import AMBIGUOUS, _rank, _rank_gap
+from .ranking import _rank, _rank_gap
 from .result import PARAMS
 from .run import _Run, _seeds
 from .solve import _moved_less_than, _solve
@@ -56,9 +56,6 @@ class _Stages:
     scale: float
     config: FitConfig = None
 
-    #: Longest Newton step (internal units: relative inverse focus, log tan(angle/2)).
-    MAX_MOVE = 0.5
-
     @property
     def least_squares(self) -> bool:
         return self.solver in ("levenberg-marquardt", "gauss-newton")
@@ -98,6 +95,7 @@ class _Stages:
                 fn, args = _loss_plain, self._args(level, r.ctl(seeds[0], seeds[0], spp), 1 / n / c2)
         settled = settled or _moved_less_than(1e-4)
         return _solve(solver, fn, z, args, max_steps=max_steps or self.max_steps, rtol=rtol or self.rtol, atol=self.atol,
+                      lm_step0=self.config.lm_step0,
                       run=self.run, stage=name, coords=self.coords, settled=settled)
 
     def refine(self, level, z, spp, k, name, *, frac, each=None, one_step=0.0, floor=None, ends=()):
@@ -116,10 +114,11 @@ class _Stages:
         r = self._renderer(level)
         args = self._args(level, r.ctl(seeds[0], seeds[1], each or max(1, spp // 2)), 1 / (level.n_used * self.scale ** 2))
         def newton(z0, stage, floor=None, ends=()):
-            settled = _within_noise(self.run, level, self.coords, frac, one_step=one_step, floor=floor, ends=ends)
+            settled = _within_noise(self.run, level, self.coords, frac, one_step=one_step, floor=floor, ends=ends,
+                                    near=self.config.same_root, drop=(self.config.drop_ratio, self.config.drop_se))
             zr, ok, msg = _solve("newton", _estimating(), z0, args, max_steps=min(self.max_steps, 12), rtol=self.rtol,
                                  atol=self.atol, run=self.run, stage=stage, coords=self.coords,
-                                 max_move=self.MAX_MOVE, settled=settled)
+                                 max_move=self.config.max_move, lm_step0=self.config.lm_step0, settled=settled)
             if settled.dropped:
                 return None, False, f"{stage}: dropped ({settled.dropped})"
             if ok and settled.mean is not None:
@@ -171,18 +170,18 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, integra
     if len(zs) == 1:
         return zs[0]
     # The refinements' last evaluations share their seeds: common-random-number losses already paid
-    # for. Where they do not separate the candidates by AMBIGUOUS standard errors, two fresh renders
+    # for. Where they do not separate the candidates by `ambiguous` standard errors, two fresh renders
     # at each end at twice the spp decide (_rank).
     gap = -math.inf
     if all(t is not None for t in scored):
         ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)), key=lambda r: r[0])
         gap = _rank_gap(ranked, full)
-    if gap < AMBIGUOUS:
+    if gap < cfg.ambiguous:
         ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
         gap = _rank_gap(ranked, full)
     a0_, a1_ = coords.to_lens_np(ranked[0][1]), coords.to_lens_np(ranked[1][1])
     rel = abs(a0_[0] - a1_[0]) / a0_[0] + abs(a0_[1] - a1_[1]) / a0_[1]
-    if gap < AMBIGUOUS and rel > 0.02:
+    if gap < cfg.ambiguous and rel > 0.02:
         p.warnings.append(f"ambiguous: a second solution focus_dist={a1_[0]:.4g}, defocus_angle={a1_[1]:.4g} "
                           f"fits within noise ({gap:.1f} standard errors worse); "
                           f"the twin on the other side of a depth is not ruled out by this image")
@@ -253,7 +252,7 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, integrator
         gram = np.einsum("hwck,hwcl->kl", jac * p.weight[..., None], jac2 * p.weight[..., None])
         gram = 0.5 * (gram + gram.T)
     se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
-    blur_z = _blur_warning(run, full, gain, p.warnings) if paired else None  # needs the final pair
+    blur_z = _blur_warning(run, full, gain, p.warnings, p.config.blur_z) if paired else None  # needs the final pair
     return dict(cov=cov, gram=gram, se=se, gain=gain, paired=paired, blur_z=blur_z)
 
 

@@ -5,19 +5,16 @@ import math
 
 import numpy as np
 
+from .config import FitConfig
 from .coords import Coords
 from .level import Level
 from .run import _Run
 from .solve import _dist
 
 
-#: Two iterates closer than this (internal units: relative inverse focus, log tan) are one root.
-SAME_ROOT = 5e-2
-
-
 
 def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
-                  one_step=0.0, floor=None, ends=(), near=SAME_ROOT):
+                  one_step=0.0, floor=None, ends=(), near=None, drop=None):
     """A ``settled`` test for the paired Newton stages, from the Monte Carlo covariance of the last evaluation.
 
     The standard errors here are the noise's alone (:func:`_noise_covariance`):
@@ -43,20 +40,24 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
     longer step (the stage started further out) is taken and tested again
     from where it lands.
 
-    ``floor`` (:meth:`_Run.pair_loss`) of the best candidate so far, at the
+    ``near``, ``drop``: FitConfig's ``same_root`` and (``drop_ratio``, ``drop_se``)
+    (None: its defaults). ``floor`` (:meth:`_Run.pair_loss`) of the best candidate so far, at the
     same seeds: after its first evaluation a candidate that cannot reach it
     (:func:`_hopeless`) ends its stage, and one whose iterate comes within
     ``near`` (internal units) of an earlier candidate's root in ``ends`` is
     that candidate (one basin at full resolution, two ends at the coarse
     level); ``settled.dropped`` then says why.
     """
+    defaults = FitConfig()
+    near = defaults.same_root if near is None else near
+    drop = (defaults.drop_ratio, defaults.drop_se) if drop is None else drop
     seen, seen_z = [], []
 
     def settled(y_prev, y):
         a, b = np.array(coords.to_lens_np(y_prev)), np.array(coords.to_lens_np(y))
         seen.append(b)
         seen_z.append(np.asarray(y, dtype=np.float64))
-        if len(seen) == 1 and floor is not None and _hopeless(run.pair_loss(level), floor):
+        if len(seen) == 1 and floor is not None and _hopeless(run.pair_loss(level), floor, *drop):
             settled.dropped = "its Newton model cannot reach the best loss so far"
             return True
         if any(_dist(y, e) < near for e in ends):
@@ -85,19 +86,14 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
     return settled
 
 
-#: A further candidate is dropped at its first evaluation when even the loss its Newton model
-#: predicts at its root exceeds the best refined candidate's by DROP_SE Monte Carlo standard
-#: errors of the difference and by the ratio DROP_RATIO (the ratio keeps twins, whose losses
-#: differ by a few percent, when a target from another renderer leaves a large common misfit).
-DROP_RATIO, DROP_SE = 1.25, 3.0
 
 
 
-def _hopeless(this, floor) -> bool:
+def _hopeless(this, floor, ratio, n_se) -> bool:
     """Whether a candidate's pair loss ``this`` (see _Run.pair_loss) cannot come down to ``floor``."""
     if this is None or floor is None:
         return False
     loss, var, decrement = this
     best, best_var, _ = floor
     optimistic = loss - decrement
-    return optimistic - best > DROP_SE * math.sqrt(var + best_var) and optimistic > DROP_RATIO * max(best, 0.0)
+    return optimistic - best > n_se * math.sqrt(var + best_var) and optimistic > ratio * max(best, 0.0)

@@ -1,0 +1,82 @@
+#!/usr/bin/env python3
+"""Blind-fit cost in render-equivalents (RE): a process's first fit against its warm ones, per example.
+
+    python scripts/bench_first_fit.py [--scenes tilted_plane spheres box_wall] [--warm 3] [--precision P]
+
+Each scene runs in a fresh Python process (as ``scripts/fit_focus.py`` does):
+one render at the scene's settings is timed (best of 5, the RE), then the
+process's first blind fit (JAX traces and compiles its solver steps then;
+Dr.Jit's kernels come from its on-disk cache when this machine has rendered
+the scene before) and ``--warm`` more at other seeds. Targets: Mitsuba's
+``thinlens`` at ``bench_fit.TRUTHS`` and 1024 spp. Prints RE per fit, the
+warm median and first / warm median.
+"""
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def one_scene(name: str, warm: int, precision) -> dict:
+    import mitsuba as mi
+    import numpy as np
+
+    import thinlens as tl
+    from thinlens.scenes import builtin_twin, example_path
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_fit import TRUTHS
+    truth = TRUTHS[name]
+    scene = tl.load_scene(example_path(name))
+    tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
+    target = np.array(mi.render(builtin_twin(scene), spp=1024, seed=31337), dtype=np.float32)
+    tl.render(scene, seed=1)
+    unit = min(_timed(lambda k=k: tl.render(scene, seed=2 + k)) for k in range(5))
+    fits = []
+    for seed in range(warm + 1):
+        t = time.perf_counter()
+        r = tl.fit(scene, target, seed=seed, progress=False, precision=precision)
+        fits.append(dict(re=(time.perf_counter() - t) / unit, status=r.status,
+                         err=[r.focus_dist / truth[0] - 1, r.defocus_angle / truth[1] - 1],
+                         stages={s["stage"]: round(s["seconds"] / unit, 1) for s in r.stages}))
+    return dict(scene=name, unit_s=unit, fits=fits)
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", nargs="+", default=["tilted_plane", "spheres", "box_wall"])
+    ap.add_argument("--warm", type=int, default=3)
+    ap.add_argument("--precision", type=float, default=None)
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        print(json.dumps(one_scene(args.child, args.warm, args.precision)))
+        return 0
+    print("| scene | first fit (RE) | warm fits (RE) | first / warm median | statuses | largest abs error |")
+    print("|---|---|---|---|---|---|")
+    for name in args.scenes:
+        cmd = [sys.executable, __file__, "--child", name, "--warm", str(args.warm)]
+        if args.precision is not None:
+            cmd += ["--precision", str(args.precision)]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
+        d = json.loads(out)
+        res = [f["re"] for f in d["fits"]]
+        med = statistics.median(res[1:])
+        err = max(abs(e) for f in d["fits"] for e in f["err"])
+        print(f"| {name} | {res[0]:.1f} | {', '.join(f'{x:.1f}' for x in res[1:])} (median {med:.1f}) | "
+              f"{res[0] / med:.2f} | {', '.join(sorted({f['status'] for f in d['fits']}))} | {100 * err:.2f}% |",
+              flush=True)
+        print(f"|   stages (RE), warm: | {d['fits'][-1]['stages']} |||||", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
