@@ -11,7 +11,8 @@ import numpy as np
 
 import thinlens as tl
 from thinlens.imageio import write_png
-from thinlens.scenes import builtin_twin, example_path
+from thinlens.scenes import example_path
+from thinlens.camera import builtin_twin
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--out", default="out/render_dof")

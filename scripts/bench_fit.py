@@ -99,7 +99,8 @@ def main(argv=None):
     import thinlens as tl
     from thinlens.baselines import adam_fit
     from thinlens.cli import parse_pair
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
 
     rows = []
     for name in args.scenes:

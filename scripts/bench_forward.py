@@ -33,7 +33,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     import thinlens as tl
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
     f, a = args.focus_dist, args.defocus_angle
     print(f"variant {mi.variant()}, {args.width}x{args.height}, {args.spp} spp, focus_dist={f}, defocus_angle={a}")
     rows = []

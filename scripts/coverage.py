@@ -43,7 +43,8 @@ def main(argv=None):
     import numpy as np
 
     import thinlens as tl
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
 
     config = tl.FitConfig(jackknife=not args.plain_sandwich)
 

@@ -32,7 +32,8 @@ def main(argv=None):
 
     import thinlens as tl
     from thinlens.plots import plot_fit
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

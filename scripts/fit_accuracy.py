@@ -31,7 +31,8 @@ def main(argv=None):
 
     import thinlens as tl
     from thinlens.cli import parse_pair
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
 
     pairs = [parse_pair(p, "--pairs") for p in args.pairs]
     scene = tl.load_scene(example_path(args.scene), width=args.width, height=args.height, spp=args.spp)

@@ -41,7 +41,8 @@ def main(argv=None):
     import numpy as np
 
     import thinlens as tl
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
 
     truth = (args.focus_dist, args.defocus_angle)
     scene = tl.load_scene(example_path(args.scene), width=args.width, height=args.height, spp=args.spp)

@@ -33,7 +33,8 @@ def main(argv=None):
 
     import thinlens as tl
     from thinlens.cli import parse_pair
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
 
     rule = tl.FitConfig().one_step
     iterate = tl.FitConfig(one_step=0.0, precision=0)  # iterate: the one-step estimate is the final stage's 2nd iterate

@@ -34,7 +34,8 @@ def main(argv=None):
     import numpy as np
 
     import thinlens as tl
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
     sys.path.insert(0, str(Path(__file__).parent))
     from bench_fit import TRUTHS
 

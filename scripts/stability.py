@@ -170,7 +170,7 @@ def finite(what, x):
 def builtin_render(scene, spp, seed, kind="thinlens"):
     import mitsuba as mi
     import numpy as np
-    from thinlens.scenes import builtin_twin
+    from thinlens.camera import builtin_twin
     return np.array(mi.render(builtin_twin(scene, kind), spp=spp, seed=seed), dtype=np.float64)
 
 

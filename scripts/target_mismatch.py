@@ -48,7 +48,8 @@ def main(argv=None):
 
     import thinlens as tl
     BLUR_Z = tl.FitConfig().blur_z
-    from thinlens.scenes import builtin_twin, camera_dict, example_path, with_sensor
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin, camera_dict, with_sensor
 
     print("| scene (truth) | stderr ratio, gain fitted / fixed: focus_dist | defocus_angle |")
     print("|---|---|---|")

@@ -6,7 +6,7 @@
 
 Regenerates the reference every run (nothing is cached): for each scene and
 seed s, central differences of the built-in ``thinlens`` with common random
-numbers (``edges.fd_jacobian``, seed s, same spp), and ``thinlens.jacobian``
+numbers (``validation.fd_jacobian``, seed s, same spp), and ``thinlens.jacobian``
 with the same seed split into its interior (AD) and boundary
 (``edges.boundary_jacobian`` at the default budget) terms. Prints, per weight
 map (flat, then smooth random ones) and parameter: the FD mean and its
@@ -35,6 +35,8 @@ import numpy as np  # noqa: E402
 
 import thinlens as tl  # noqa: E402
 from thinlens import edges as E  # noqa: E402
+from thinlens import camera as C  # noqa: E402
+from thinlens import validation as V  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 LENSES = {"spheres": dict(focus_dist=6.5, defocus_angle=3.0),
@@ -51,26 +53,26 @@ def compare(name, a):
     if a.angle is not None:
         lens["defocus_angle"] = a.angle
     sc = tl.load_scene(EXAMPLES / f"{name}.xml", width=a.width, height=a.height, spp=a.spp, **lens)
-    twin = E.builtin_twin(sc)
+    twin = C.builtin_twin(sc)
     H, W = tl.film_size(sc)
-    maps = E.smooth_weight_maps(H, W, 4, seed=7, FMAX=5)
+    maps = V.smooth_weight_maps(H, W, 4, seed=7, FMAX=5)
     edge_spp = E.edge_spp(a.spp)
     fd, itr, bd = [], [], []
     t_fd = t_j = t_b = 0.0
     for s in range(a.seeds):
         t = time.perf_counter()
-        fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=a.spp, **lens), maps))
+        fd.append(V.projections(V.fd_jacobian(twin, seed=s, spp=a.spp, **lens), maps))
         t_fd += time.perf_counter() - t
         t = time.perf_counter()
-        itr.append(E.projections(tl.jacobian(sc, spp=a.spp, seed=s, edges=False, **lens)[1], maps))
+        itr.append(V.projections(tl.jacobian(sc, spp=a.spp, seed=s, edges=False, **lens)[1], maps))
         t_j += time.perf_counter() - t
         t = time.perf_counter()
-        bd.append(E.projections(E.boundary_jacobian(sc, spp=edge_spp, seed=s), maps))
+        bd.append(V.projections(E.boundary_jacobian(sc, spp=edge_spp, seed=s), maps))
         t_b += time.perf_counter() - t
     fd, itr, bd = map(np.array, (fd, itr, bd))
     full = itr + bd
     print(f"\n== {name} {W}x{H}, f={lens['focus_dist']} angle={lens['defocus_angle']}, {a.seeds} seeds, "
-          f"spp {a.spp} (FD steps {E.FD_STEPS}), edge spp {edge_spp}; "
+          f"spp {a.spp} (FD steps {V.FD_STEPS}), edge spp {edge_spp}; "
           f"time FD {t_fd:.0f}s interior {t_j:.0f}s boundary {t_b:.0f}s")
     print(f"{'map':>4} {'param':>10} {'FD':>16} {'interior':>16} {'boundary':>16} {'J (int+bd)':>10}"
           f" {'J-FD %':>8} {'z(J-FD)':>8} {'z(int-FD)':>9}")
@@ -99,7 +101,7 @@ def se_vs_budget(name, sc, lens, maps, itr, a):
     print(f"{'edge spp':>8} {'time/s':>7}  median SE over projections (focus_dist, angle)   ratio to interior SE")
     for espp in a.edge_spps:
         t = time.perf_counter()
-        b = np.array([E.projections(E.boundary_jacobian(sc, spp=espp, seed=100 + s), maps)
+        b = np.array([V.projections(E.boundary_jacobian(sc, spp=espp, seed=100 + s), maps)
                       for s in range(a.se_seeds)])
         dt = (time.perf_counter() - t) / a.se_seeds
         s_b = se(b) * math.sqrt(a.se_seeds)  # one run's standard error
@@ -114,8 +116,8 @@ def fit(a):
     start = dict(focus_dist=5.0, defocus_angle=4.5)
     W, H = 64, 48
     sc = tl.load_scene(EXAMPLES / "spheres.xml", width=W, height=H, spp=256, **truth)
-    twin = E.builtin_twin(sc)
-    E.set_twin_lens(twin, **truth)
+    twin = C.builtin_twin(sc)
+    C.set_builtin_lens(twin, **truth)
     target = np.array(mi.render(twin, seed=12345, spp=4096), dtype=np.float64)
     print(f"\n== Gauss-Newton on spheres.xml {W}x{H}: target = built-in thinlens at 4096 spp, truth {truth}; "
           f"start {start}; Jacobian and residual image at 256 spp, independent seeds, new per iteration")
@@ -128,8 +130,8 @@ def fit(a):
     J_int = np.mean([tl.jacobian(sc, spp=256, seed=s, edges=False, **start)[1] for s in range(n_avg)], axis=0)
     J_bd = np.mean([E.boundary_jacobian(sc, spp=E.edge_spp(256), seed=s)
                     for s in range(n_avg)], axis=0)
-    J_fd = np.mean([E.fd_jacobian(twin, f0, a0, 256, seed=s) for s in range(n_avg)], axis=0)
-    E.set_twin_lens(twin, **truth)
+    J_fd = np.mean([V.fd_jacobian(twin, f0, a0, 256, seed=s) for s in range(n_avg)], axis=0)
+    C.set_builtin_lens(twin, **truth)
     img = tl.render(sc, spp=1024, seed=777, **start)
     r = (img.astype(np.float64) - target).ravel()
     print(f"  at the start: Gauss-Newton step (d focus_dist, d angle) and gradient of 0.5|r|^2 "

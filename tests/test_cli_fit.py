@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import thinlens as tl
-from thinlens.scenes import builtin_twin, example_path
+from thinlens.scenes import example_path
+from thinlens.camera import builtin_twin
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = str(example_path("tilted_plane"))

@@ -1,7 +1,7 @@
 """Boundary (occlusion-edge) term of the lens Jacobian against finite differences.
 
 Reference: central differences of Mitsuba's built-in ``thinlens`` with common
-random numbers (:func:`thinlens.edges.fd_jacobian`), over several seeds; the
+random numbers (:func:`thinlens.validation.fd_jacobian`), over several seeds; the
 seed-to-seed spread gives its standard error. The Jacobian under test uses the
 same seeds as the reference (common random numbers between the two as well: the
 built-in thinlens and dr_thinlens draw the same samples for a seed), so the
@@ -29,6 +29,8 @@ import pytest
 
 import thinlens as tl
 from thinlens import edges as E
+from thinlens import camera as C  # noqa: E402
+from thinlens import validation as V  # noqa: E402
 from thinlens.scenes import example_path as _example_path
 
 
@@ -58,16 +60,16 @@ def measured():
     out = {}
     for name, lens in CASES.items():
         sc = tl.load_scene(example_path(name), width=W, height=H, spp=SPP, **lens)
-        twin = E.builtin_twin(sc)
-        maps = E.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
+        twin = C.builtin_twin(sc)
+        maps = V.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
         fd, interior, full = [], [], []
         edge_spp = E.edge_spp(SPP)
         for s in range(SEEDS):
-            fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=SPP, **lens), maps))
+            fd.append(V.projections(V.fd_jacobian(twin, seed=s, spp=SPP, **lens), maps))
             _, j_int = tl.jacobian(sc, spp=SPP, seed=s, edges=False, **lens)
             b = E.boundary_jacobian(sc, spp=edge_spp, seed=s)
-            interior.append(E.projections(j_int, maps))
-            full.append(E.projections(j_int + b, maps))
+            interior.append(V.projections(j_int, maps))
+            full.append(V.projections(j_int + b, maps))
         out[name] = dict(sc=sc, lens=lens, maps=maps, fd=np.array(fd), interior=np.array(interior),
                          full=np.array(full), j_int0=j_int, b0=b, seed0=SEEDS - 1)
     return out
@@ -129,9 +131,9 @@ def test_fractional_budget_estimates_the_same_term():
     boundary term as a larger budget: weight-map projections agree within 4 combined standard
     errors (spreads measured over the seeds here)."""
     sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=4, focus_dist=6.5, defocus_angle=3.0)
-    maps = E.smooth_weight_maps(H, W, 3)
-    lo = np.array([E.projections(E.boundary_jacobian(sc, spp=0.5, seed=s), maps) for s in range(16)])
-    hi = np.array([E.projections(E.boundary_jacobian(sc, spp=8, seed=100 + s), maps) for s in range(4)])
+    maps = V.smooth_weight_maps(H, W, 3)
+    lo = np.array([V.projections(E.boundary_jacobian(sc, spp=0.5, seed=s), maps) for s in range(16)])
+    hi = np.array([V.projections(E.boundary_jacobian(sc, spp=8, seed=100 + s), maps) for s in range(4)])
     se = np.sqrt(lo.var(0, ddof=1) / len(lo) + hi.var(0, ddof=1) / len(hi))
     assert np.all(np.abs(lo.mean(0) - hi.mean(0)) < 4 * se), (lo.mean(0), hi.mean(0), se)
     assert lo.std(0, ddof=1).mean() > hi.std(0, ddof=1).mean()  # fewer samples, more spread
@@ -143,12 +145,12 @@ def test_fractional_budget_estimates_the_same_term():
 def _full_vs_fd(scene_obj, lens, seeds=6, spp=256):
     """Projections of the full Jacobian and of the CRN finite differences over seeds, compared."""
     sc = tl.load_scene(scene_obj, **lens)
-    twin = E.builtin_twin(sc)
-    maps = E.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
+    twin = C.builtin_twin(sc)
+    maps = V.smooth_weight_maps(H, W, N_SMOOTH, seed=7, FMAX=FMAX)
     fd, full = [], []
     for s in range(seeds):
-        fd.append(E.projections(E.fd_jacobian(twin, seed=s, spp=spp, **lens), maps))
-        full.append(E.projections(tl.jacobian(sc, spp=spp, seed=s, **lens)[1], maps))
+        fd.append(V.projections(V.fd_jacobian(twin, seed=s, spp=spp, **lens), maps))
+        full.append(V.projections(tl.jacobian(sc, spp=spp, seed=s, **lens)[1], maps))
     return _compare(np.array(full), np.array(fd))
 
 

@@ -146,7 +146,7 @@ def test_warp_gaussian_equals_mitsuba_gaussian_rfilter():
     warped = two_seeds(sc, 512)
     film = {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "gaussian", "stddev": 0.5},
             "pixel_format": "rgb"}
-    from thinlens.scenes import camera_dict, with_sensor
+    from thinlens.camera import camera_dict, with_sensor
     mitsuba = two_seeds(with_sensor(sc, {**camera_dict(sc, film=film), "pixel_filter": "box"}), 512, seeds=(5, 6))
     n = 2  # Mitsuba's film at its border renormalises over the pixels it has: leave a radius out
     z2 = mean_z2(crop(warped, n), crop(mitsuba, n))
@@ -180,7 +180,7 @@ def test_with_target_filter():
     assert tl.sensor_of(sc).pixel_filter.is_identity  # the input is left alone
     with pytest.raises(ValueError, match="unknown filter"):
         F.with_target_filter(sc, "sinc")
-    from thinlens.scenes import camera_dict, with_sensor
+    from thinlens.camera import camera_dict, with_sensor
     g = with_sensor(sc, camera_dict(sc, film={"type": "hdrfilm", "width": W, "height": H,
                                               "rfilter": {"type": "gaussian"}}))
     with pytest.raises(ValueError, match="rfilter"):

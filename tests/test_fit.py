@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import thinlens as tl
-from thinlens.scenes import builtin_twin, example_path
+from thinlens.scenes import example_path
+from thinlens.camera import builtin_twin
 
 
 def builtin_target(scene, focus_dist, defocus_angle, spp=2048, seed=4242):
@@ -97,7 +98,7 @@ def test_an_rgba_film_fits_as_its_rgb_film(small):
 
     It used to fail inside numpy: the one-trace Jacobian and its edge term are RGB, the film's renders RGBA.
     """
-    from thinlens.scenes import camera_dict, with_sensor
+    from thinlens.camera import camera_dict, with_sensor
     rgba = with_sensor(small, camera_dict(small, film={"type": "hdrfilm", "width": 32, "height": 24,
                                                        "pixel_format": "rgba", "rfilter": {"type": "box"}}))
     target = builtin_target(rgba, 4.0, 3.0, spp=256)
@@ -331,7 +332,7 @@ def test_a_target_with_a_wider_pixel_filter_is_flagged():
     scripts/target_mismatch.py); its score test must say so. Measured z: -7.6 blind
     (target_mismatch.py), -7.6 and -7.0 here (fit seeds 0 and 1); the box-filter target: -0.2, +0.3.
     """
-    from thinlens.scenes import camera_dict, with_sensor
+    from thinlens.camera import camera_dict, with_sensor
     scene = tl.load_scene(example_path("box_wall"), width=128, height=96, spp=64)
     film = {"type": "hdrfilm", "width": 128, "height": 96, "rfilter": {"type": "gaussian"}}
     tl.set_lens(scene, focus_dist=8.0, defocus_angle=2.0)

@@ -148,7 +148,7 @@ def test_jacobian_through_the_path_integrator_matches_finite_differences(example
     0.013 / 0.015 (gaussian, the film path) at 48x32, 32 spp; h = 4e-3.
     """
     import mitsuba as mi
-    from thinlens.scenes import camera_dict, with_sensor
+    from thinlens.camera import camera_dict, with_sensor
     scene = example("tilted_plane", width=48, height=32)
     if rfilter != "box":
         film = {"type": "hdrfilm", "width": 48, "height": 32, "rfilter": {"type": rfilter}}
@@ -196,8 +196,8 @@ def test_render_lenses_falls_back_where_a_mosaic_cannot_stand_for_the_film(examp
     """
     from thinlens.render import _mosaic_film, render_lenses
     s = tl.load_scene(example_path("spheres"), width=W, height=H, spp=8)
-    sensor_dict = tl.scenes.camera_dict(s, film={"type": "hdrfilm", "width": W, "height": H})  # Gaussian filter
-    g = tl.scenes.with_sensor(s, sensor_dict)
+    sensor_dict = tl.camera.camera_dict(s, film={"type": "hdrfilm", "width": W, "height": H})  # Gaussian filter
+    g = tl.camera.with_sensor(s, sensor_dict)
     assert _mosaic_film(tl.sensor_of(g).film()) is None
     tiles = render_lenses(g, LENSES[:2], spp=8, seed=3)
     for (f, a), tile in zip(LENSES[:2], tiles):

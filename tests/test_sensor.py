@@ -9,7 +9,8 @@ from conftest import H, W, rmse
 
 import thinlens as tl
 import thinlens.scenes
-from thinlens.scenes import example_path, with_sensor
+from thinlens.scenes import example_path
+from thinlens.camera import with_sensor
 
 LENS = dict(focus_dist=4.0, defocus_angle=3.0)
 
@@ -111,7 +112,7 @@ def test_sample_direction_pdf_zero_off_film_as_builtin(angle):
     Mitsuba's thinlens (angle 4) and perspective (angle 0, the pinhole) give; elsewhere the
     pdf and weight agree with the built-in to float32 rounding (measured 2.5e-7 relative)."""
     sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=4, focus_dist=6.5, defocus_angle=angle)
-    twin = with_sensor(sc, thinlens.scenes.camera_dict(sc, "thinlens" if angle else "perspective"))
+    twin = with_sensor(sc, thinlens.camera.camera_dict(sc, "thinlens" if angle else "perspective"))
     ours, ref = tl.sensor_of(sc), twin.sensors()[0]
     rng = np.random.default_rng(0)
     n = 8192
@@ -168,7 +169,7 @@ def test_light_tracing_through_sample_direction(example):
     s = example("tilted_plane", width=32, height=24, spp=64)
     pt = mi.load_dict({"type": "ptracer", "max_depth": 2})
     tl.set_lens(s, focus_dist=4.0, defocus_angle=0.0)
-    persp = tl.scenes.builtin_twin(s, "perspective")
+    persp = tl.camera.builtin_twin(s, "perspective")
     # (equal up to the order of ptracer's atomic float additions)
     assert np.allclose(tl.render(s, spp=256, integrator=pt), np.array(mi.render(persp, spp=256, integrator=pt)),
                        rtol=1e-4, atol=1e-6)
@@ -183,7 +184,7 @@ def test_rendering_the_builtin_twin_leaves_the_scenes_sampler_alone(example):
     """mi.render(twin, spp=N) sets the twin's sampler count; a shared sampler made the scene's own
     spp (and fit()'s default) N for every later call."""
     import mitsuba as mi
-    from thinlens.scenes import builtin_twin
+    from thinlens.camera import builtin_twin
     scene = example("tilted_plane", spp=32)
     mi.render(builtin_twin(scene), spp=1024, seed=1)
     assert tl.sensor_of(scene).sampler().sample_count() == 32

@@ -6,11 +6,17 @@ Read the data's way through the package in this order:
 ``aperture``  unit-disk sampling (concentric, rejection)
 ``sensor``    the ``dr_thinlens`` Mitsuba sensor
 ``mosaic``    many lenses in one launch (a mosaic sensor and its sampler)
+``camera``    a scene's dr_thinlens: lookup, lens get/set, swapping sensors, Mitsuba's twin
+``filters``   pixel filters, importance-sampled
 ``scenes``    bundled examples and their textures
 ``render``    load_scene, render, render_lenses, render_windows, jacobian
 ``imageio``   EXR/PNG I/O with metadata
+``edges``     the occlusion-edge term of the lens Jacobian
+``validation``  finite differences of Mitsuba's thinlens, for checking Jacobians
 ``bridge``    JAX functions over Dr.Jit renders (imports JAX)
 ``fitting``   fit(): recovering focus_dist and defocus_angle, a package of small modules (imports JAX)
+``lensterms`` the lens in Mitsuba, Blender, pbrt and physical-camera terms
+``suite``     scenes unlike the examples, for the fit suite
 
 ``import thinlens`` selects a variant if none is set (CUDA when it works, else
 LLVM) and registers ``dr_thinlens``. Forward-only use never imports JAX.
@@ -30,9 +36,9 @@ def _auto_variant():
 _auto_variant()  # dr_thinlens subclasses the active variant's mi.Sensor
 
 from .imageio import read_image, write_exr  # noqa: E402
-from .render import (builtin_thinlens_params, film_size, get_lens, jacobian,  # noqa: E402
-                     lens_from_builtin, load_scene, render, render_lenses, render_progressive, render_windows, sensor_of,
-                     set_lens, RenderError)
+from .camera import builtin_twin, film_size, get_lens, sensor_of, set_lens  # noqa: E402
+from .render import (RenderError, builtin_thinlens_params, jacobian, lens_from_builtin, load_scene,  # noqa: E402
+                     render, render_lenses, render_progressive, render_windows)
 from .sensor import defocus_radius  # noqa: E402
 from . import filters, lensterms  # noqa: E402,F401
 

@@ -43,7 +43,7 @@ import mitsuba as mi
 import numpy as np
 
 from .fitting import FitResult
-from .scenes import camera_dict, set_builtin_lens, with_sensor  # noqa: F401 (set_builtin_lens re-exported)
+from .camera import camera_dict, set_builtin_lens, with_sensor
 from .sensor import check_defocus_angle, check_focus_dist
 
 _render = importlib.import_module("thinlens.render")  # the module (``thinlens.render`` is also the function)

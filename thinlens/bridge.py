@@ -69,7 +69,7 @@ class Renderer:
     """
 
     def __init__(self, scene, *, integrator=None, edges=True, counter=None):
-        from .render import film_size
+        from .camera import film_size
         self.scene, self.integrator, self.edges, self.counter = scene, integrator, edges, counter
         h, w = film_size(scene)
         self.shape = (h, w, _channels(scene))
@@ -241,10 +241,6 @@ def lens_image(scene, *, spp=None, seed=0, jac_seed=None, integrator=None, edges
 
 
 def _channels(scene) -> int:
-    """Channels of the developed image, from the film's pixel format (rgb: 3)."""
-    from .render import sensor_of
-    text = str(sensor_of(scene).film())
-    for fmt, n in (("rgba", 4), ("rgb", 3), ("luminance_alpha", 2), ("luminance", 1)):
-        if f"pixel_format = {fmt}," in text or f"pixel_format = {fmt}\n" in text:
-            return n
-    return 3
+    """Channels of the developed image (the film's base channels: rgb 3, rgba 4, luminance 1, ...)."""
+    from .camera import sensor_of
+    return int(sensor_of(scene).film().base_channels_count())

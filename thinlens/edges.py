@@ -63,6 +63,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .sensor import _matrix
+
 #: Edge samples per pixel that :func:`boundary_jacobian` draws when called on its own.
 DEFAULT_EDGE_SPP = 16
 #: ``render.jacobian(edges=True)`` draws ``EDGE_SPP_RATIO * spp`` edge samples per pixel
@@ -89,10 +91,6 @@ _DEG = math.pi / 180.0
 
 def _np(x) -> np.ndarray:
     return np.array(x, dtype=np.float64)
-
-
-def _mat(transform) -> np.ndarray:
-    return np.array(transform.matrix, dtype=np.float64).reshape(4, 4)
 
 
 def _xform(m: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -177,7 +175,7 @@ def _shape_name(sh) -> str:
 
 
 def _add_sphere(cv: _Curves, sh, w2c) -> bool:
-    m = w2c @ _mat(mi.traverse(sh)["to_world"])
+    m = w2c @ _matrix(mi.traverse(sh)["to_world"])
     radii = np.linalg.norm(m[:3, :3], axis=0)
     if np.ptp(radii) > 1e-5 * radii.max():
         return False  # Mitsuba intersects a sphere of one radius: which rim, is not ours to guess
@@ -186,7 +184,7 @@ def _add_sphere(cv: _Curves, sh, w2c) -> bool:
 
 
 def _add_disk(cv: _Curves, sh, w2c) -> bool:
-    m = w2c @ _mat(mi.traverse(sh)["to_world"])
+    m = w2c @ _matrix(mi.traverse(sh)["to_world"])
     cv.circles.append((m[:3, 3].copy(), m[:3, 0].copy(), m[:3, 1].copy()))
     return True
 
@@ -194,7 +192,7 @@ def _add_disk(cv: _Curves, sh, w2c) -> bool:
 def _add_cylinder(cv: _Curves, sh, w2c) -> bool:
     """Mitsuba's cylinder: x^2 + y^2 = 1, 0 <= z <= 1 in object space, open at both ends
     (intersected through the inverse of to_world, so any affine map is exact)."""
-    m = w2c @ _mat(mi.traverse(sh)["to_world"])
+    m = w2c @ _matrix(mi.traverse(sh)["to_world"])
     lin = m[:3, :3]
     if abs(np.linalg.det(lin)) < 1e-12 * max(1.0, float(np.abs(lin).max())) ** 3:
         return False
@@ -206,7 +204,7 @@ def _add_cylinder(cv: _Curves, sh, w2c) -> bool:
 
 
 def _add_rectangle(cv: _Curves, sh, w2c, rects) -> bool:
-    m = w2c @ _mat(mi.traverse(sh)["to_world"])
+    m = w2c @ _matrix(mi.traverse(sh)["to_world"])
     c = _xform(m, np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float))
     for i in range(4):
         cv.segs.append(np.concatenate([c[i], c[(i + 1) % 4], np.zeros(6), [1.0]]))
@@ -313,7 +311,7 @@ class _Camera:
     def __init__(self, sensor, f, a):
         film = sensor.film()
         self.W, self.H = (int(v) for v in film.crop_size())
-        M = _mat(sensor._camera_to_sample)
+        M = _matrix(sensor._camera_to_sample)
         if (np.abs(M[3] - [0, 0, 1, 0]).max() > 1e-6 or np.abs(M[:2, 3]).max() > 1e-9
                 or abs(M[0, 1]) + abs(M[1, 0]) > 1e-9):
             raise ValueError("edges: unexpected camera projection")
@@ -685,7 +683,7 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
     run in one Dr.Jit kernel per batch of ``max_batch`` samples; the lens enters it
     as opaque values, so one kernel serves every lens of a film size and budget.
     """
-    from .render import set_lens, sensor_of
+    from .camera import sensor_of, set_lens
     if sensor is None:
         sensor = sensor_of(scene)
     if focus_dist is not None or defocus_angle is not None:
@@ -700,7 +698,7 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
     out = np.zeros((cam.H * cam.W, C, 2))
     if sensor.is_pinhole:  # every lens point is the centre: nothing moves to first order
         return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
-    w2c = np.linalg.inv(_mat(sensor.to_world))
+    w2c = np.linalg.inv(_matrix(sensor.to_world))
     cv, skipped = _scene_curves(scene, w2c, f * cam.t)
     if skipped:
         warnings.warn(f"edges: no boundary term for {', '.join(skipped)} (not traced: only sphere, disk, "
@@ -741,66 +739,7 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
     return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
 
 
-# --------------------------------------------------------------------------
-# Validation reference: finite differences of Mitsuba's built-in thinlens
-# --------------------------------------------------------------------------
-
-def builtin_twin(scene) -> mi.Scene:
-    """The scene with Mitsuba's built-in ``thinlens`` (:func:`thinlens.scenes.builtin_twin`).
-
-    A zero angle becomes 1e-3 degrees (the built-in has no pinhole); change the
-    lens with :func:`set_twin_lens`.
-    """
-    from .render import get_lens
-    from .scenes import camera_dict, with_sensor
-    return with_sensor(scene, camera_dict(scene, "thinlens", defocus_angle=max(get_lens(scene)[1], 1e-3)))
 
 
-def set_twin_lens(twin, focus_dist, defocus_angle):
-    """:func:`thinlens.scenes.set_builtin_lens`."""
-    from .scenes import set_builtin_lens
-    set_builtin_lens(twin, focus_dist, defocus_angle)
 
 
-#: Central-difference steps (focus_dist in world units, defocus_angle in degrees) of the reference.
-FD_STEPS = (0.1, 0.2)
-
-
-def fd_jacobian(twin, focus_dist, defocus_angle, spp, seed=0, steps=FD_STEPS) -> np.ndarray:
-    """Central finite differences of the built-in thinlens with common random numbers: (H, W, C, 2).
-
-    Both sides of a difference use the same seed, so the same film and lens samples:
-    silhouettes that cross samples between the two renders carry the boundary term,
-    the rest differences out to the interior term. Bias is O(step^2).
-    """
-    cols = []
-    for j, hstep in enumerate(steps):
-        df, da = (hstep, 0.0) if j == 0 else (0.0, hstep)
-        set_twin_lens(twin, focus_dist + df, defocus_angle + da)
-        plus = np.array(mi.render(twin, seed=int(seed), spp=int(spp)), dtype=np.float64)
-        set_twin_lens(twin, focus_dist - df, defocus_angle - da)
-        minus = np.array(mi.render(twin, seed=int(seed), spp=int(spp)), dtype=np.float64)
-        cols.append((plus - minus) / (2 * hstep))
-    set_twin_lens(twin, focus_dist, defocus_angle)
-    return np.stack(cols, axis=-1)
-
-
-def smooth_weight_maps(H, W, n, seed=0, FMAX=3) -> list:
-    """A flat weight map and n smooth random ones (sums of low-frequency cosines), each (H, W)."""
-    yy, xx = np.mgrid[0:H, 0:W] / np.array([H, W], float)[:, None, None]
-    maps = [np.ones((H, W))]
-    for k in range(n):
-        r = np.random.default_rng([int(seed), k])
-        w = np.zeros((H, W))
-        for _ in range(6):
-            fx, fy = r.integers(1, FMAX + 1, 2)
-            ph = r.random(2) * 2 * np.pi
-            w += r.normal() * np.cos(2 * np.pi * fx * xx + ph[0]) * np.cos(2 * np.pi * fy * yy + ph[1])
-        maps.append(w)
-    return maps
-
-
-def projections(jac: np.ndarray, maps) -> np.ndarray:
-    """Σ_pixels,channels w · ∂image/∂θ for each weight map: (len(maps), 2)."""
-    j = np.asarray(jac, np.float64).sum(axis=2)
-    return np.array([[float(np.sum(j[..., p] * w)) for p in range(2)] for w in maps])

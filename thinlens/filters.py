@@ -261,8 +261,8 @@ def with_target_filter(scene, spec):
     film whose rfilter is not a box is refused (the target's filter replaces
     the film's, it does not compound it).
     """
-    from . import scenes
-    from .render import sensor_of
+    from . import camera
+    from .camera import sensor_of
     pf = parse(spec)
     s = sensor_of(scene)
     film = s.film()
@@ -270,6 +270,6 @@ def with_target_filter(scene, spec):
     if rf.class_name() != "BoxFilter" or rf.radius() > 0.5 + 1e-6:
         raise ValueError(f"with_target_filter: the scene's film already has the rfilter {rf.class_name()} "
                          f"(radius {rf.radius():g} px); give it a box film")
-    d = scenes.camera_dict(scene)
+    d = camera.camera_dict(scene)
     d["pixel_filter"] = pf.spec
-    return scenes.with_sensor(scene, d)
+    return camera.with_sensor(scene, d)

@@ -8,24 +8,20 @@ derivatives with respect to ``focus_dist`` (per world unit) and
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import backend, lensterms, scenes
-from . import sensor as _sensor
+from . import backend, camera, lensterms
+from .camera import film_size, get_lens, is_dr_thinlens, pixel_format, sampler_seed, sensor_of, set_lens
 from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist
 
 
 class RenderError(RuntimeError):
     """The renderer failed inside a fit (a non-finite Jacobian, a crash in an integrator), in one line."""
 
-
-def is_dr_thinlens(s) -> bool:
-    return isinstance(s, _sensor.DrThinLensSensor)
 
 PARAMS = ("focus_dist", "defocus_angle")
 
@@ -147,50 +143,9 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
         sensor_dict["medium"] = first.get_medium()
 
     try:
-        return scenes.with_sensor(scene, sensor_dict)
+        return camera.with_sensor(scene, sensor_dict)
     except Exception as e:
         raise ValueError(f"scene cannot take the dr_thinlens sensor: {_first_line(e)}") from None
-
-
-def sensor_of(scene: mi.Scene) -> "_sensor.DrThinLensSensor":
-    """The scene's first sensor, which must be ``dr_thinlens`` (see :func:`load_scene`)."""
-    s = scene.sensors()[0] if scene.sensors() else None
-    if not is_dr_thinlens(s):
-        raise ValueError(f"scene's first sensor is {type(s).__name__ if s else 'missing'}, not dr_thinlens; "
-                         "load it with thinlens.load_scene()")
-    return s
-
-
-def film_size(scene) -> tuple[int, int]:
-    """(H, W) of the images :func:`render` returns for this scene (the film's crop)."""
-    w, h = sensor_of(scene).film().crop_size()
-    return int(h), int(w)
-
-
-def get_lens(scene) -> tuple[float, float]:
-    s = sensor_of(scene)
-    return _scalar(s.focus_dist), _scalar(s.defocus_angle)
-
-
-def set_lens(scene, *, focus_dist=None, defocus_angle=None) -> "_sensor.DrThinLensSensor":
-    """Set the lens parameters of the scene's dr_thinlens sensor (validated)."""
-    s = sensor_of(scene)
-    if not dr.is_jit_v(mi.Float):
-        # scalar variants: the lens values are Python floats, which mi.traverse cannot assign
-        changed = [k for k, v in (("focus_dist", focus_dist), ("defocus_angle", defocus_angle)) if v is not None]
-        if focus_dist is not None:
-            s.focus_dist = check_focus_dist(focus_dist)
-        if defocus_angle is not None:
-            s.defocus_angle = check_defocus_angle(defocus_angle)
-        s.parameters_changed(changed)
-        return s
-    p = mi.traverse(s)
-    if focus_dist is not None:
-        p["focus_dist"] = mi.Float(check_focus_dist(focus_dist))
-    if defocus_angle is not None:
-        p["defocus_angle"] = mi.Float(check_defocus_angle(defocus_angle))
-    p.update()
-    return s
 
 
 def _check_spp(spp):
@@ -242,29 +197,15 @@ def _mosaic_film(film):
     """
     if film.class_name() != "HDRFilm" or film.rfilter().radius() > 0.5 + 1e-6:
         return None
-    if tuple(film.crop_size()) != tuple(film.size()) or "sample_border = 0" not in str(film):
+    if tuple(film.crop_size()) != tuple(film.size()) or film.sample_border():
         return None
     return {"type": "hdrfilm", "rfilter": {"type": "box"}, **pixel_format(film)}
-
-
-def pixel_format(film) -> dict:
-    """``{"pixel_format": ...}`` of an ``hdrfilm`` (its channels: rgb, rgba, luminance, ...), or {} for another film."""
-    fmt = [line.split("=")[1].strip(" ,") for line in str(film).splitlines() if "pixel_format" in line]
-    return {"pixel_format": fmt[0]} if film.class_name() == "HDRFilm" and fmt else {}
-
-
-def _sampler_seed(sampler):
-    """The seed offset of an ``independent`` sampler (None for another sampler)."""
-    if sampler.class_name() != "IndependentSampler":
-        return None
-    seeds = [line.split("=")[1].strip(" ,") for line in str(sampler).splitlines() if "base_seed" in line]
-    return int(seeds[0]) if seeds else 0
 
 
 def _mosaic_ok(scene, integ) -> bool:
     """Whether a mosaic can stand for separate renders of this scene (see :func:`render_lenses`)."""
     s = sensor_of(scene)
-    return (_mosaic_film(s.film()) is not None and _sampler_seed(s.sampler()) is not None
+    return (_mosaic_film(s.film()) is not None and sampler_seed(s.sampler()) is not None
             and isinstance(integ, mi.SamplingIntegrator) and dr.is_jit_v(mi.Float))
 
 
@@ -272,12 +213,12 @@ def _launch_mosaic(scene, integ, lenses, tile, spp, seed, windows=None) -> np.nd
     """One mosaic render of tiles ``tile`` = (w, h) px, tile i at ``lenses[i]`` (and ``windows[i]``): (n, h, w, C)."""
     from .mosaic import format_offsets
     s = sensor_of(scene)
-    film, base_seed = _mosaic_film(s.film()), _sampler_seed(s.sampler())
+    film, base_seed = _mosaic_film(s.film()), sampler_seed(s.sampler())
     (w, h), n = tile, len(lenses)
     nx, ny = _mosaic_layout(n)
     pad = nx * ny - n  # unused tiles repeat the last lens (and window)
     lenses = list(lenses) + [lenses[-1]] * pad
-    d = scenes.camera_dict(scene, film={**film, "width": w * nx, "height": h * ny},
+    d = camera.camera_dict(scene, film={**film, "width": w * nx, "height": h * ny},
                            sampler={"type": "dr_mosaic_independent", "sample_count": spp, "seed": base_seed,
                                     "tile_width": w, "tile_height": h, "film_width": w * nx, "film_height": h * ny})
     d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny, pixel_filter=s.pixel_filter.spec)
@@ -286,7 +227,7 @@ def _launch_mosaic(scene, integ, lenses, tile, spp, seed, windows=None) -> np.nd
         offsets = format_offsets(list(windows) + [windows[-1]] * pad)
         d.update(image_width=W, image_height=H, tile_offsets=offsets)
         d["sampler"].update(image_width=W, tile_offsets=offsets)
-    mosaic = scenes.with_sensor(scene, d)
+    mosaic = camera.with_sensor(scene, d)
     sensor = mosaic.sensors()[0]
     p = mi.traverse(sensor)
     p["focus_dist"] = mi.Float(np.array([f for f, _ in lenses], dtype=np.float32))

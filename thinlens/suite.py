@@ -199,7 +199,7 @@ def scene_and_target(c: Case, *, scale: int = 1, spp: int = 64, target_spp=None,
     import mitsuba as mi
     from .fitting.scene import _max_blur_px, scene_depths
     from .render import load_scene
-    from .scenes import builtin_twin
+    from .camera import builtin_twin
     d = c.build()
     film = d["sensor"]["film"]
     film["width"], film["height"] = film["width"] // scale, film["height"] // scale

@@ -17,8 +17,8 @@ def _rgb_scene(scene, target):
     are RGB, and alpha carries no blur that the colour does not. Shapes, emitters,
     pose, sampler and pixel filter are the scene's; other pixel formats are refused.
     """
-    from ..render import pixel_format, sensor_of
-    from ..scenes import camera_dict, with_sensor
+    from ..camera import pixel_format, sensor_of
+    from ..camera import camera_dict, with_sensor
     film = sensor_of(scene).film()
     fmt = pixel_format(film).get("pixel_format", "rgb")  # {} for another film than hdrfilm: left as it is
     if fmt == "rgb":
@@ -27,7 +27,7 @@ def _rgb_scene(scene, target):
         raise ValueError(f"film: pixel_format {fmt!r}: fit() works on colour films (rgb or rgba)")
     (w, h), (cw, ch), (ox, oy) = film.size(), film.crop_size(), film.crop_offset()
     d = {"type": "hdrfilm", "width": int(w), "height": int(h), "rfilter": film.rfilter(), "pixel_format": "rgb",
-         "sample_border": "sample_border = 1" in str(film)}
+         "sample_border": bool(film.sample_border())}
     if (cw, ch) != (w, h):
         d.update(crop_offset_x=int(ox), crop_offset_y=int(oy), crop_width=int(cw), crop_height=int(ch))
     t = np.asarray(target)
@@ -36,7 +36,7 @@ def _rgb_scene(scene, target):
 
 
 def _check_target(scene, target, mask, warnings):
-    from ..render import film_size, sensor_of
+    from ..camera import film_size, sensor_of
     t = np.asarray(target, dtype=np.float64)
     if t.ndim == 2:
         t = t[..., None]
@@ -127,7 +127,7 @@ class _Problem:
 
     @classmethod
     def make(cls, scene, target, *, init, spp, max_spp, solver, mask, exposure, config):
-        from ..render import sensor_of
+        from ..camera import sensor_of
         if solver not in SOLVERS:
             raise ValueError(f"solver: unknown value {solver!r}; expected one of {', '.join(SOLVERS)}")
         if exposure not in EXPOSURES:

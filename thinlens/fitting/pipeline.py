@@ -52,7 +52,7 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     :class:`thinlens.render.RenderError` (one line naming the call and lens)
     when the renderer fails.
     """
-    from ..render import get_lens, sensor_of
+    from ..camera import get_lens
     config = config or FitConfig()
     if target_filter is not None:
         from ..filters import with_target_filter
@@ -102,7 +102,7 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
         raise
     finally:
         run.bar.close()
-        from ..render import set_lens
+        from ..camera import set_lens
         set_lens(p.scene, focus_dist=f0, defocus_angle=a0)
     return FitResult(focus_dist=lens[0], defocus_angle=lens[1], focus_dist_stderr=float(se[0]),
                      defocus_angle_stderr=float(se[1]), status=status, message=f"{msg}; rendered with {integrator_note}",

@@ -12,7 +12,7 @@ def scene_depths(scene, n: int = 48) -> np.ndarray:
     """Camera-axis depths of the surfaces seen by pinhole rays through an n x n grid (misses dropped)."""
     import drjit as dr
     import mitsuba as mi
-    from ..render import sensor_of
+    from ..camera import sensor_of
     s = sensor_of(scene)
     u = (np.arange(n) + 0.5) / n
     x, y = np.meshgrid(u, u)
@@ -38,8 +38,8 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
     one, so those samples only cost time).
     """
     import mitsuba as mi
-    from ..render import get_lens, render
-    from ..scenes import camera_dict, with_sensor
+    from ..render import render
+    from ..camera import camera_dict, get_lens, printed, with_sensor
     integ = scene.integrator()
     name = integ.class_name()
     if name != "DirectIntegrator":
@@ -49,12 +49,8 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
              bool(int(e.flags()) & int(mi.EmitterFlags.Delta)) for e in emitters]
     if not emitters or not all(delta):
         return integ, f"{name} (the scene's own)"
-    props = str(integ)
-    emitter_samples = 1
-    for line in props.splitlines():
-        if "emitter_samples" in line:
-            emitter_samples = int(line.split("=")[1].strip(" ,"))
-    if "bsdf_samples = 0" in props:
+    emitter_samples = int(printed(integ, "emitter_samples") or 1)
+    if printed(integ, "bsdf_samples") == "0":
         return integ, f"{name} (the scene's own, already without BSDF samples)"
     cheap = mi.load_dict({"type": "direct", "emitter_samples": emitter_samples, "bsdf_samples": 0})
     small = with_sensor(scene, camera_dict(scene, defocus_angle=max(get_lens(scene)[1], 1.0),
@@ -69,7 +65,7 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
 
 
 def _max_blur_px(scene, lens, depths) -> float:
-    from ..render import film_size, sensor_of
+    from ..camera import film_size, sensor_of
     f, a = lens
     s = sensor_of(scene)
     h, w = film_size(scene)

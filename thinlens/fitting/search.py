@@ -81,7 +81,7 @@ def _cell_depths(scene, centres) -> np.ndarray:
     """Camera-axis depth of the surface a pinhole ray sees through each (x, y) pixel position (inf: a miss)."""
     import drjit as dr
     import mitsuba as mi
-    from ..render import film_size, sensor_of
+    from ..camera import film_size, sensor_of
     s = sensor_of(scene)
     h, w = film_size(scene)
     c = np.asarray(centres, dtype=np.float64)

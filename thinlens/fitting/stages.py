@@ -139,7 +139,7 @@ def _starts(p: _Problem, full: Level, coords, depth_range, integrator, seed, run
     """Where the refinement starts: ``init``, or the global search's starts (best first)."""
     if p.init is not None:
         return [coords.to_internal(*p.init)]
-    from ..render import film_size, sensor_of
+    from ..camera import film_size, sensor_of
     from .search import global_search
     x_fov = float(np.asarray(sensor_of(p.scene).x_fov).ravel()[0])
     pixel_tan = 2 * math.tan(math.radians(x_fov) / 2) / film_size(p.scene)[1]

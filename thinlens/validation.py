@@ -1,0 +1,52 @@
+"""Reference derivatives for validation: central finite differences of Mitsuba's built-in ``thinlens``, and
+weight-map projections to compare Jacobians by (``scripts/validate_edges.py``, ``tests/test_edges.py``)."""
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+
+from .camera import set_builtin_lens
+
+
+#: Central-difference steps (focus_dist in world units, defocus_angle in degrees) of the reference.
+FD_STEPS = (0.1, 0.2)
+
+
+def fd_jacobian(twin, focus_dist, defocus_angle, spp, seed=0, steps=FD_STEPS) -> np.ndarray:
+    """Central finite differences of the built-in thinlens with common random numbers: (H, W, C, 2).
+
+    Both sides of a difference use the same seed, so the same film and lens samples:
+    silhouettes that cross samples between the two renders carry the boundary term,
+    the rest differences out to the interior term. Bias is O(step^2).
+    """
+    cols = []
+    for j, hstep in enumerate(steps):
+        df, da = (hstep, 0.0) if j == 0 else (0.0, hstep)
+        set_builtin_lens(twin, focus_dist + df, defocus_angle + da)
+        plus = np.array(mi.render(twin, seed=int(seed), spp=int(spp)), dtype=np.float64)
+        set_builtin_lens(twin, focus_dist - df, defocus_angle - da)
+        minus = np.array(mi.render(twin, seed=int(seed), spp=int(spp)), dtype=np.float64)
+        cols.append((plus - minus) / (2 * hstep))
+    set_builtin_lens(twin, focus_dist, defocus_angle)
+    return np.stack(cols, axis=-1)
+
+
+def smooth_weight_maps(H, W, n, seed=0, FMAX=3) -> list:
+    """A flat weight map and n smooth random ones (sums of low-frequency cosines), each (H, W)."""
+    yy, xx = np.mgrid[0:H, 0:W] / np.array([H, W], float)[:, None, None]
+    maps = [np.ones((H, W))]
+    for k in range(n):
+        r = np.random.default_rng([int(seed), k])
+        w = np.zeros((H, W))
+        for _ in range(6):
+            fx, fy = r.integers(1, FMAX + 1, 2)
+            ph = r.random(2) * 2 * np.pi
+            w += r.normal() * np.cos(2 * np.pi * fx * xx + ph[0]) * np.cos(2 * np.pi * fy * yy + ph[1])
+        maps.append(w)
+    return maps
+
+
+def projections(jac: np.ndarray, maps) -> np.ndarray:
+    """Σ_pixels,channels w · ∂image/∂θ for each weight map: (len(maps), 2)."""
+    j = np.asarray(jac, np.float64).sum(axis=2)
+    return np.array([[float(np.sum(j[..., p] * w)) for p in range(2)] for w in maps])
