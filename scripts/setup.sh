@@ -13,7 +13,7 @@ stamp=.venv/.thinlens-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ constraints.txt -nt "$stamp" ]; then
     echo "setup: installing thinlens and its pinned dependencies into .venv"
     if ! { .venv/bin/python -m pip install -q --upgrade pip &&
-           .venv/bin/python -m pip install -q -c constraints.txt -e ".[dev]"; } >.venv/pip.log 2>&1; then
+           .venv/bin/python -m pip install -q -c constraints.txt -e ".[dev,batch]"; } >.venv/pip.log 2>&1; then
         cat .venv/pip.log >&2
         echo "setup: pip install failed (log above, also in .venv/pip.log)" >&2
         exit 1

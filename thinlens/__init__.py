@@ -11,6 +11,7 @@ Read the data's way through the package in this order:
 ``imageio``   EXR/PNG I/O with metadata
 ``bridge``    JAX functions over Dr.Jit renders (imports JAX)
 ``fitting``   fit(): recovering focus_dist and defocus_angle (imports JAX)
+``batch``     fit_many / fit_sequence: many images on Ray (the ``batch`` extra)
 
 ``import thinlens`` selects a variant if none is set (CUDA when it works, else
 LLVM) and registers ``dr_thinlens``. Forward-only use never imports JAX.
@@ -34,7 +35,8 @@ from .render import (builtin_thinlens_params, film_size, get_lens, jacobian,  # 
                      lens_from_builtin, load_scene, render, render_lenses, render_progressive, sensor_of, set_lens)
 from .sensor import defocus_radius  # noqa: E402
 
-_LAZY = {"fit": "fitting", "FitResult": "fitting", "SOLVERS": "fitting", "lens_image": "bridge"}
+_LAZY = {"fit": "fitting", "FitResult": "fitting", "SOLVERS": "fitting", "lens_image": "bridge",
+         "fit_many": "batch", "fit_sequence": "batch"}
 
 
 def __getattr__(name):
