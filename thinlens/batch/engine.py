@@ -189,6 +189,12 @@ def pool(config: EngineConfig, tasks: int) -> tuple[WorkerPool, int]:
     return p, n
 
 
+def kept_workers() -> list[dict]:
+    """Info (worker, pid, threads, scenes, jobs_done) of the workers kept warm in this Ray session."""
+    kept = _POOL.get("pool")
+    return kept.info() if kept is not None else []
+
+
 def shutdown_workers() -> None:
     """Kill the workers kept warm between calls (Ray itself keeps running)."""
     kept = _POOL.pop("pool", None)
