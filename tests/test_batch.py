@@ -74,6 +74,15 @@ def test_manifest_errors_name_the_line(tmp_path, text, message):
         read_manifest(tmp_path / "m.csv")
 
 
+def test_bad_engine_settings_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="workers must be a positive integer"):
+        EngineConfig(workers=0)
+    with pytest.raises(ValueError, match="working_dir '/nonexistent'"):
+        EngineConfig(working_dir="/nonexistent")
+    with pytest.raises(ValueError, match="max_retries"):
+        EngineConfig(max_retries=-1)
+
+
 def test_bad_fit_option_is_refused_before_ray_starts(tmp_path, targets):
     with pytest.raises(ValueError, match="fit option 'spps'"):
         fit_many(three_jobs(targets), tmp_path, spps=16, progress=False)
@@ -92,7 +101,7 @@ def test_three_jobs_one_bad(local_ray, targets, tmp_path):
         r = rows[k]
         assert r.status == "converged", r
         assert abs(r.focus_dist / TRUTHS[k][0] - 1) < 0.1 and abs(r.defocus_angle / TRUTHS[k][1] - 1) < 0.15
-        assert 0 < r.focus_dist_stderr < 1 and r.renders > 0 and r.seconds > 0 and r.worker
+        assert 0 < r.focus_dist_stderr < 1 and r.renders > 0 and r.seconds > 0 and r.cpu_seconds > 0 and r.worker
         saved = json.loads((tmp_path / "results" / f"{k}.json").read_text())
         assert saved["focus_dist"] == r.focus_dist and saved["history"]  # the full FitResult, history kept
     bad = rows["bad"]
@@ -103,7 +112,7 @@ def test_three_jobs_one_bad(local_ray, targets, tmp_path):
     # the summary: every row, the history left out; the log: one line per job that ran
     lines = (tmp_path / "summary.csv").read_text().splitlines()
     assert lines[0].startswith("id,status,focus_dist,focus_dist_stderr,defocus_angle,defocus_angle_stderr,renders,"
-                               "seconds,worker,error") and len(lines) == 4
+                               "seconds,cpu_seconds,worker,error") and len(lines) == 4
     assert [json.loads(x)["id"] for x in (tmp_path / "summary.jsonl").read_text().splitlines()] == \
         ["near", "far", "bad"]
     assert sorted(log_ids(tmp_path)) == ["bad", "far", "near"]
@@ -229,3 +238,10 @@ def test_fit_sequence_warm_starts_and_plot(local_ray, tmp_path):
     assert seq.plot == tmp_path / "shot" / "sequence.png" and seq.plot.stat().st_size > 10_000
     assert sorted(p.name for p in (tmp_path / "shot" / "frames").iterdir()) == [f"{i:04d}.json" for i in range(4)]
     assert len((tmp_path / "shot" / "sequence.csv").read_text().splitlines()) == 5
+
+
+def test_ray_settings_given_after_ray_init_are_refused(local_ray, targets, tmp_path):
+    with pytest.raises(ValueError, match="working_dir=.*already initialised"):
+        fit_many(three_jobs(targets)[:1], tmp_path / "o", progress=False,
+                 engine=EngineConfig(working_dir=str(Path(targets["near"]).parent)), **FIT)
+    assert not (tmp_path / "o" / "results" / "near.json").exists()

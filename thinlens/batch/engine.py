@@ -78,6 +78,11 @@ def session(config: EngineConfig):
     """Ray for the duration of a call: started (or connected) here unless the caller has it running."""
     import ray
     if ray.is_initialized():
+        # The caller's Ray, as it is: what would have been set at ray.init cannot be set now.
+        for name in ("address", "working_dir", "num_cpus"):
+            if getattr(config, name) is not None:
+                raise ValueError(f"{name}={getattr(config, name)!r}: Ray is already initialised in this process; "
+                                 f"give it to ray.init (working_dir as runtime_env) or call ray.shutdown() first")
         yield False
         return
     kw = dict(include_dashboard=False, log_to_driver=config.log_to_driver)

@@ -122,7 +122,8 @@ def fit_many(jobs, out_dir, *, address=None, workers=None, max_retries=None, pro
         if d is not None:
             prev = logged.get(j.id, {})
             rows[j.id] = dataclasses.replace(
-                row_from_result(j, d, seconds=prev.get("seconds"), worker=prev.get("worker", ""), resumed=True),
+                row_from_result(j, d, seconds=prev.get("seconds"), cpu_seconds=prev.get("cpu_seconds"),
+                                worker=prev.get("worker", ""), resumed=True),
                 status=prev.get("status") if prev.get("status") in ("converged", "undetermined", "failed")
                 else status_of(d))
     todo = [j for j in jobs if j.id not in rows]
@@ -161,7 +162,8 @@ def _record(store: Store, job: Job, value) -> Row:
     if isinstance(value, dict) and "result" in value:
         store.save_result(job, value["result"])
         return dataclasses.replace(row_from_result(job, value["result"], seconds=value["seconds"],
-                                                   worker=value["worker"]), status=value["status"])
+                                                   cpu_seconds=value.get("cpu_seconds"), worker=value["worker"]),
+                                   status=value["status"])
     if isinstance(value, dict):
         err, tb, worker, seconds = value["error"], value.get("traceback", ""), value["worker"], value["seconds"]
     else:  # the worker died more often than max_retries allows, or Ray lost the task

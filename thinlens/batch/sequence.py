@@ -62,6 +62,7 @@ class FrameResult:
     loss: float | None = None
     renders: int = 0  # both fits' where it fell back
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
     worker: str = ""
     error: str = ""
     result: dict | None = None  # the kept FitResult as a dict (history included)
@@ -117,7 +118,7 @@ def fit_chunk(fit, frames, init, policy: SequencePolicy, fit_kwargs: dict) -> li
     from thinlens.imageio import read_image
     out, start_at, neighbour_loss = [], (tuple(init) if init is not None else None), None
     for index, path in frames:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rec = {"index": int(index), "target": str(path)}
         try:
             target = read_image(path)
@@ -138,7 +139,7 @@ def fit_chunk(fit, frames, init, policy: SequencePolicy, fit_kwargs: dict) -> li
         except Exception as e:
             from .worker import error_text
             rec.update(status="error", error=error_text(e), traceback=traceback.format_exc())
-        rec["seconds"] = time.perf_counter() - t0
+        rec.update(seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
         out.append(rec)
     return out
 

@@ -27,7 +27,7 @@ STATUSES = ("converged", "undetermined", "failed", "error")
 
 @dataclass(frozen=True)
 class Row:
-    """One job's summary: the estimate and stderr, status, renders (RE), seconds on the worker, worker, error."""
+    """One job's summary: the estimate and stderr, status, renders (RE), wall and CPU seconds on the worker, worker, error."""
 
     id: str
     status: str
@@ -37,6 +37,7 @@ class Row:
     defocus_angle_stderr: float | None = None
     renders: int | None = None
     seconds: float | None = None
+    cpu_seconds: float | None = None
     worker: str = ""
     error: str = ""
     scene: str = ""
@@ -57,11 +58,12 @@ def status_of(result: dict) -> str:
     return s if s in STATUSES else ("converged" if result.get("converged") else "failed")
 
 
-def row_from_result(job, result: dict, *, seconds=None, worker="", resumed=False) -> Row:
+def row_from_result(job, result: dict, *, seconds=None, cpu_seconds=None, worker="", resumed=False) -> Row:
     return Row(id=job.id, status=status_of(result), focus_dist=result["focus_dist"],
                focus_dist_stderr=result.get("focus_dist_stderr"), defocus_angle=result["defocus_angle"],
                defocus_angle_stderr=result.get("defocus_angle_stderr"), renders=result.get("renders"),
-               seconds=seconds if seconds is not None else result.get("wall_time_s"), worker=worker,
+               seconds=seconds if seconds is not None else result.get("wall_time_s"), cpu_seconds=cpu_seconds,
+               worker=worker,
                scene=job.scene, target=job.target, resumed=resumed)
 
 

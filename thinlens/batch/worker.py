@@ -91,7 +91,7 @@ class FitWorker:
 
     def run(self, job, fit_kwargs: dict) -> dict:
         """Fit one :class:`~thinlens.batch.jobs.Job`: ``{"result", "status"}`` or ``{"error", "traceback"}``."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = {"id": job.id, "worker": self.name}
         try:
             scene = self.scene(job.scene, job.defines)
@@ -108,7 +108,9 @@ class FitWorker:
         except Exception as e:
             out.update(error=error_text(e), traceback=traceback.format_exc())
         self.jobs_done += 1
-        out["seconds"] = time.perf_counter() - t0
+        # CPU seconds (all of this process's threads): the cost of the job on cores of its own,
+        # whatever else the machine runs (wall seconds include waiting for a shared core).
+        out.update(seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
         return out
 
     def run_chunk(self, scene_path: str, defines, frames, init, policy, fit_kwargs: dict) -> list[dict]:
