@@ -243,5 +243,5 @@ def test_fit_sequence_warm_starts_and_plot(local_ray, tmp_path):
 def test_ray_settings_given_after_ray_init_are_refused(local_ray, targets, tmp_path):
     with pytest.raises(ValueError, match="working_dir=.*already initialised"):
         fit_many(three_jobs(targets)[:1], tmp_path / "o", progress=False,
-                 engine=EngineConfig(working_dir=str(Path(targets["near"]).parent)), **FIT)
+                 engine=EngineConfig(working_dir="/"), **FIT)  # refused before anything is uploaded
     assert not (tmp_path / "o" / "results" / "near.json").exists()
