@@ -266,6 +266,8 @@ def plot_sequence(frames, path) -> Path:
     axes[0].legend(fontsize=8, loc="best")
     axes[0].set_title("fit_sequence: estimate ± 1 stderr per frame (grey: not converged)")
     axes[-1].set_xlabel("frame")
+    from matplotlib.ticker import MaxNLocator
+    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
     fig.tight_layout()
     path = Path(path)
     _save(fig, path)
