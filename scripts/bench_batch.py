@@ -2,7 +2,7 @@
 """Throughput of fit_many (Ray workers) against a loop of scripts/fit_focus.py processes, same 8 jobs.
 
 In one run, on the same 8 targets (tilted_plane at --width x --height, focus
-3.0..3.9, from Mitsuba's thinlens at 256 spp), each fitted at --spp from the
+3.0..3.7, from Mitsuba's thinlens at 256 spp), each fitted at --spp from the
 blind search (or from 5% off the truth with --near):
 
 - ``loop``: one ``python scripts/fit_focus.py`` process per job, one after
