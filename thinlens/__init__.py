@@ -17,6 +17,7 @@ Read the data's way through the package in this order:
 ``fitting``   fit(): recovering focus_dist and defocus_angle, a package of small modules (imports JAX)
 ``lensterms`` the lens in Mitsuba, Blender, pbrt and physical-camera terms
 ``suite``     scenes unlike the examples, for the fit suite
+``batch``     fit_many / fit_sequence: many images on Ray (the ``batch`` extra)
 
 ``import thinlens`` selects a variant if none is set (CUDA when it works, else
 LLVM) and registers ``dr_thinlens``. Forward-only use never imports JAX.
@@ -43,7 +44,7 @@ from .sensor import defocus_radius  # noqa: E402
 from . import filters, lensterms  # noqa: E402,F401
 
 _LAZY = {"fit": "fitting", "FitResult": "fitting", "FitConfig": "fitting", "SOLVERS": "fitting", "STATUSES": "fitting",
-         "SearchConfig": "fitting", "lens_image": "bridge"}
+         "SearchConfig": "fitting", "lens_image": "bridge", "fit_many": "batch", "fit_sequence": "batch"}
 
 
 def __getattr__(name):

@@ -82,6 +82,7 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
+        final_pair = run.pair_loss(full) if ok else None
         unc = _uncertainty(full, lens, stages, ok, p, spp_used, seed, run, integrator, edges)
         se = unc["se"]
         _identifiability(p.scene, lens, se, unc["cov"], unc["gram"], depths, p.warnings)
@@ -109,6 +110,7 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
                      warnings=p.warnings, covariance=np.asarray(unc["cov"], dtype=float).tolist(),
                      gains=None if unc["gain"] is None or not p.fit_gain else [float(g) for g in unc["gain"]],
                      blur_z=unc["blur_z"], corner_z=None if math.isnan(corner) else float(corner),
+                     loss=None if final_pair is None else float(final_pair[0]),
                      precision=config.precision, precision_met=precision_met, spp=int(spp_used),
                      stages=_stage_stats(run), history=run.history, renders=run.renders,
                      wall_time_s=time.perf_counter() - run.t0)

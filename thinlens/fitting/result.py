@@ -29,7 +29,8 @@ class FitResult:
     target / render exposure per channel (None with exposure fixed);
     ``blur_z``: score test of a depth-independent blur (another pixel filter;
     None where not run); ``corner_z``: standard errors by which the no-blur
-    image fits worse than the estimate; ``precision``: the goal,
+    image fits worse than the estimate; ``loss``: the noise-corrected loss
+    mean((I_a - T)(I_b - T)) of the final pair (None without one); ``precision``: the goal,
     ``precision_met``: whether both stderrs are within it, ``spp``: the final
     stage's samples per pixel; ``stages``: per stage (search, zoom, refine,
     final, corner, ...) its evaluations, renderer calls and seconds.
@@ -56,6 +57,7 @@ class FitResult:
     gains: list | None = None
     blur_z: float | None = None
     corner_z: float | None = None
+    loss: float | None = None
     precision: float | None = None
     precision_met: bool = False
     spp: int = 0
