@@ -205,7 +205,7 @@ def test_killed_worker_is_retried(local_ray, targets, tmp_path):
 def _result(converged, loss, f=3.5):
     from thinlens.fitting import FitResult
     return FitResult(focus_dist=f, defocus_angle=2.0, focus_dist_stderr=0.1, defocus_angle_stderr=0.1,
-                     converged=converged, message="", history=[{"loss": 2 * loss}, {"loss": loss}])
+                     status="converged" if converged else "failed", message="", loss=loss)
 
 
 def test_sequence_fallback_rule():
@@ -215,7 +215,7 @@ def test_sequence_fallback_rule():
     assert not warm_ok(_result(True, 1.6), 1.0, p)  # ended worse than its neighbour
     assert not warm_ok(_result(False, 0.5), 1.0, p)  # not converged
     w, b = _result(True, 1.6, f=3.5), _result(True, 1.2, f=2.8)
-    assert choose(w, b) == (b, "blind") and choose(b, w) == (b, "warm")  # the last loss decides
+    assert choose(w, b) == (b, "blind") and choose(b, w) == (b, "warm")  # the final loss decides
     w, b = _result(True, 2.0), _result(False, 1.0)
     assert choose(w, b) == (w, "warm")  # converged first
     with pytest.raises(ValueError, match="loss_ratio"):
