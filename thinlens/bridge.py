@@ -111,6 +111,16 @@ class Renderer:
             self.counter(kind, (f, a), imgs, jacs)
 
 
+class NullRenderer(Renderer):
+    """Zeros of the scene's image shape instead of renders: for compiling solver steps before the renders exist."""
+
+    def render(self, f, a, seed, spp):
+        return np.zeros(self.shape, np.float32)
+
+    def jacobian(self, f, a, seed, spp):
+        return np.zeros(self.shape, np.float32), np.zeros(self.shape + (2,), np.float32)
+
+
 def _unpack(p, ctl):
     p = np.asarray(p, dtype=np.float64)
     ctl = np.asarray(ctl)

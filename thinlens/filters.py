@@ -66,6 +66,7 @@ dr_thinlens renders the target renderer's filter.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -222,7 +223,9 @@ def parse(spec) -> PixelFilter:
     return _build(kind, param, radius)
 
 
+@functools.lru_cache(maxsize=64)
 def _build(kind, param, radius) -> PixelFilter:
+    """The filter with its inverse-CDF table (built once per filter: every sensor, mosaic ones too, parses its spec)."""
     proto = PixelFilter(kind, float(param), float(radius), np.zeros(0), 1.0, 1.0)
     x = (np.arange(_FINE) + 0.5) / _FINE * (2 * radius) - radius
     k = proto.kernel(x)

@@ -8,6 +8,7 @@ derivatives with respect to ``focus_dist`` (per world unit) and
 """
 from __future__ import annotations
 
+import collections
 from pathlib import Path
 
 import drjit as dr
@@ -209,25 +210,46 @@ def _mosaic_ok(scene, integ) -> bool:
             and isinstance(integ, mi.SamplingIntegrator) and dr.is_jit_v(mi.Float))
 
 
-def _launch_mosaic(scene, integ, lenses, tile, spp, seed, windows=None) -> np.ndarray:
-    """One mosaic render of tiles ``tile`` = (w, h) px, tile i at ``lenses[i]`` (and ``windows[i]``): (n, h, w, C)."""
+#: Mosaic scenes kept for reuse (a new one per launch cost more than its render in a global search).
+_MOSAICS: "collections.OrderedDict" = collections.OrderedDict()
+_MOSAICS_KEPT = 4
+
+
+def _mosaic_scene(scene, tile, tiles, spp, offsets):
+    """The scene with a mosaic sensor of ``tiles`` tiles of ``tile`` px (and window ``offsets``), reused while the
+    scene, its camera (pose, fov, clip planes, filter) and the layout stay the same."""
     from .mosaic import format_offsets
     s = sensor_of(scene)
     film, base_seed = _mosaic_film(s.film()), sampler_seed(s.sampler())
+    (w, h), (nx, ny) = tile, tiles
+    text = format_offsets(offsets) if offsets is not None else ""
+    key = (id(scene), w, h, nx, ny, spp, text, s.pixel_filter.spec, s.aperture, str(film), base_seed,
+           float(np.asarray(s.x_fov).ravel()[0]), s.near_clip, s.far_clip, _matrix(s.to_world).tobytes())
+    if key in _MOSAICS:
+        _MOSAICS.move_to_end(key)
+        return _MOSAICS[key][1]
+    d = camera.camera_dict(scene, film={**film, "width": w * nx, "height": h * ny},
+                           sampler={"type": "dr_mosaic_independent", "sample_count": spp, "seed": base_seed,
+                                    "tile_width": w, "tile_height": h, "film_width": w * nx, "film_height": h * ny})
+    d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny)
+    if offsets is not None:
+        H, W = film_size(scene)
+        d.update(image_width=W, image_height=H, tile_offsets=text)
+        d["sampler"].update(image_width=W, tile_offsets=text)
+    mosaic = camera.with_sensor(scene, d)
+    _MOSAICS[key] = (scene, mosaic)  # the scene is kept too: its id stays its own while the entry lives
+    while len(_MOSAICS) > _MOSAICS_KEPT:
+        _MOSAICS.popitem(last=False)
+    return mosaic
+
+
+def _launch_mosaic(scene, integ, lenses, tile, spp, seed, windows=None) -> np.ndarray:
+    """One mosaic render of tiles ``tile`` = (w, h) px, tile i at ``lenses[i]`` (and ``windows[i]``): (n, h, w, C)."""
     (w, h), n = tile, len(lenses)
     nx, ny = _mosaic_layout(n)
     pad = nx * ny - n  # unused tiles repeat the last lens (and window)
     lenses = list(lenses) + [lenses[-1]] * pad
-    d = camera.camera_dict(scene, film={**film, "width": w * nx, "height": h * ny},
-                           sampler={"type": "dr_mosaic_independent", "sample_count": spp, "seed": base_seed,
-                                    "tile_width": w, "tile_height": h, "film_width": w * nx, "film_height": h * ny})
-    d.update(type="dr_thinlens_mosaic", tiles_x=nx, tiles_y=ny, pixel_filter=s.pixel_filter.spec)
-    if windows is not None:
-        H, W = film_size(scene)
-        offsets = format_offsets(list(windows) + [windows[-1]] * pad)
-        d.update(image_width=W, image_height=H, tile_offsets=offsets)
-        d["sampler"].update(image_width=W, tile_offsets=offsets)
-    mosaic = camera.with_sensor(scene, d)
+    mosaic = _mosaic_scene(scene, tile, (nx, ny), spp, None if windows is None else list(windows) + [windows[-1]] * pad)
     sensor = mosaic.sensors()[0]
     p = mi.traverse(sensor)
     p["focus_dist"] = mi.Float(np.array([f for f, _ in lenses], dtype=np.float32))
@@ -235,7 +257,6 @@ def _launch_mosaic(scene, integ, lenses, tile, spp, seed, windows=None) -> np.nd
     p.update()
     with dr.suspend_grad():
         img = _to_numpy(integ.render(mosaic, sensor, seed=int(seed), spp=spp, develop=True, evaluate=True))
-    del mosaic, sensor, p
     img = img.reshape(ny, h, nx, w, -1).transpose(0, 2, 1, 3, 4).reshape(nx * ny, h, w, -1)[:n]
     if not np.all(np.isfinite(img)):
         raise RenderError(f"render of {len(lenses)} lenses produced {np.count_nonzero(~np.isfinite(img))} "

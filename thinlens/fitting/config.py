@@ -29,7 +29,12 @@ class FitConfig:
     ``refine_step``: the spp/4 refinement ends at its first Newton step under
     this many Monte Carlo standard errors (the point it reaches is taken).
     ``one_step``: the same for the final stage, whose last point is the
-    result (the one-step estimator). ``corner_z``: the estimate must beat the
+    result (the one-step estimator), provided the step is also under
+    ``one_step_max_rel`` of each parameter: the estimator's error is second
+    order in its step, and where the image determines a parameter only to a
+    few percent (focus far behind every object: only focus_dist *
+    tan(angle/2) is well determined), 8 standard errors are a step across a
+    curved valley. ``corner_z``: the estimate must beat the
     no-blur image by this many standard errors of their loss difference for
     the status ``converged``. ``jackknife``: the cluster jackknife for the
     covariance (False: the plain cluster sandwich).
@@ -58,6 +63,7 @@ class FitConfig:
     refine_step: float = 4.0
     refine_frac: float = 0.5
     one_step: float = 8.0
+    one_step_max_rel: float = 0.02
     corner_z: float = 3.0
     jackknife: bool = True
     ambiguous: float = 3.0

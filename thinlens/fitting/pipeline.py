@@ -15,7 +15,8 @@ from .level import Level
 from .result import FitResult
 from .run import _Run
 from .scene import _max_blur_px, choose_integrator, scene_depths
-from .stages import _Stages, _corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _starts, _status, _uncertainty
+from .stages import (_Stages, _corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _starts,
+                     _status, _uncertainty, warm_up)
 
 
 
@@ -73,7 +74,10 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
         z_lo, z_hi = float(np.percentile(depths, 2)), float(np.percentile(depths, 98))
         coords = Coords(z_ref=math.sqrt(z_lo * z_hi))
         full = Level(p.scene, p.target, p.weight, 1, p.fit_gain)
+        warm = warm_up(full, coords, rtol, atol) if solver in ("levenberg-marquardt", "gauss-newton") and unbiased else None
         starts = _starts(p, full, coords, (z_lo, z_hi), integrator, seed, run)
+        if warm is not None:
+            warm.join()
         stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, seed=seed, solver=solver,
                          unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config,
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, integrator, edges))

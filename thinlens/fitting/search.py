@@ -20,8 +20,8 @@ The data's way:
    the best's grid neighbours are still in, they are rendered again at four
    times the samples (fresh seeds), up to ``max_spp``: a noisy scene (path
    tracing, area lights) gets samples, a clean one does not.
-4. **Zoom.** Around each start, a finer grid at half the spacing, raced the
-   same way, ``zoom_rounds`` times.
+4. **Zoom.** Around each start, a finer grid at half the spacing, then at a
+   quarter (``zoom_rounds``), every start's in one launch.
 
 The starts go to the full-resolution refinement of ``thinlens.fitting``.
 """
@@ -45,7 +45,7 @@ class SearchConfig:
     part of the film compared (at least ``min_windows`` cells, at most
     ``max_windows``): more pixels, more signal and more samples.
     ``spp``: samples per pixel of each of the first pair's renders; ``max_spp``:
-    the most the racing raises it to (in launches of ``spp`` each: one kernel). ``z``: standard errors by which a lens
+    the most the racing raises it to (each spp is a kernel of its own, compiled once and cached). ``z``: standard errors by which a lens
     must be worse than the best to be out. ``zoom_rounds``, ``zoom_points``:
     rounds of the local grid and its points per side. ``starts``: most
     starts handed on (the twin across the nearer depth is one).
@@ -208,21 +208,17 @@ def _bucket(n: int) -> int:
     return max(8, 1 << (int(n) - 1).bit_length())
 
 
-def score(windows: Windows, lenses, spp: int, seeds, reps: int = 1, run=None, stage="search") -> Scores:
-    """Render the windows at every lens and score them: halves a and b each the mean of ``reps`` launches.
-
-    ``seeds(i)`` gives the i-th seed; half a takes the even ones, b the odd.
-    More samples come as more launches at the same spp (the same kernel).
-    """
+def score(windows: Windows, lenses, spp: int, seeds, run=None, stage="search") -> Scores:
+    """Render the windows at every lens at two seeds (``seeds``: a pair), one launch each, and score them."""
     n = len(lenses)
     padded = list(lenses) + [lenses[-1]] * (_bucket(n) - n)
-    halves = [sum(windows.render(padded, spp, seeds(2 * i + h))[:n] for i in range(reps)) / reps for h in (0, 1)]
+    halves = [windows.render(padded, spp, sd)[:n] for sd in seeds]
     r = np.stack([windows.residuals(np.stack([ia, ib])) for ia, ib in zip(*halves)])
-    out = Scores(list(lenses), spp * reps, r.reshape(n, 2, -1, r.shape[-1]), windows.n_used)
+    out = Scores(list(lenses), spp, r.reshape(n, 2, -1, r.shape[-1]), windows.n_used)
     if run is not None:
         run.stage = stage
         for idx, (lens, loss) in enumerate(zip(lenses, out.loss)):
-            run.renders += 2 * reps
+            run.renders += 2
             run.iteration = idx
             run.log("corrected", lens, float(loss))
     return out
@@ -258,8 +254,7 @@ def _race(windows, zs, shape, coords, config, seed_base, run, result, stage) -> 
     spp, k = config.spp, 0
     while True:
         lenses = [coords.to_lens_np(z) for z in zs[live]]
-        sc = score(windows, lenses, config.spp, lambda i: _seeds(seed_base, 1000 * k + i), spp // config.spp,
-                   run, stage)
+        sc = score(windows, lenses, spp, (_seeds(seed_base, 2 * k), _seeds(seed_base, 2 * k + 1)), run, stage)
         result.evaluations += len(live)
         result.rounds.append((stage, len(live), spp))
         losses[live] = sc.loss
@@ -279,18 +274,26 @@ def _reach(points, best, shape) -> int:
     return max((max(abs(i - bi), abs(j - bj)) for i, j in (divmod(int(p), shape[1]) for p in points)), default=0)
 
 
-def _zoom(windows, z, h, coords, config, seed_base, run, result, stage):
-    """The best of a local grid of ``zoom_points``^2 points within +-h of z (one round of samples: the
-    refinement, not this, finds the root within the noise)."""
+def _zoom(windows, zs, h, coords, config, seed_base, run, result, stage):
+    """For each start in ``zs``, the best of a local grid of ``zoom_points``^2 points within +-h of it, all
+    scored in one launch per seed (one round of samples: the refinement, not this, finds the root within
+    the noise). Returns the new starts and the best loss."""
     from .run import _seeds
     offs = np.linspace(-1, 1, config.zoom_points)
-    pts = np.array([z + (a * h[0], b * h[1]) for a in offs for b in offs])
-    pts = pts[pts[:, 0] > 0]  # focus_dist > 0
-    sc = score(windows, [coords.to_lens_np(p) for p in pts], config.spp, lambda i: _seeds(seed_base, i), 1,
+    local = np.array([(a * h[0], b * h[1]) for a in offs for b in offs])
+    groups = [np.asarray(z) + local for z in zs]
+    groups = [g[g[:, 0] > 0] for g in groups]  # focus_dist > 0
+    pts = np.concatenate(groups)
+    sc = score(windows, [coords.to_lens_np(p) for p in pts], config.spp, (_seeds(seed_base, 0), _seeds(seed_base, 1)),
                run, stage)
     result.evaluations += len(pts)
     result.rounds.append((stage, len(pts), config.spp))
-    return pts[int(np.argmin(sc.loss))], float(np.min(sc.loss))
+    out, start = [], 0
+    for g in groups:
+        loss = sc.loss[start:start + len(g)]
+        out.append(g[int(np.argmin(loss))])
+        start += len(g)
+    return out, float(np.min(sc.loss))
 
 
 def grid(coords, depth_range, pixel_tan: float, config: SearchConfig):
@@ -335,14 +338,11 @@ def global_search(scene, target, weight, coords, depth_range, pixel_tan, *, inte
     losses, inside = _race(windows, zs, (len(s), len(v)), coords, config, _seeds(seed, 100), run, result, "search")
     starts = _starts(zs, losses, inside, len(s), len(v), config.starts)
     step = np.array([s[1] - s[0] if len(s) > 1 else 0.1 * s[0], v[1] - v[0] if len(v) > 1 else 0.5])
-    refined = []
-    for si, z in enumerate(starts):
-        h = step.copy()
-        for rnd in range(config.zoom_rounds):
-            h = h / 2
-            z, loss = _zoom(windows, z, h, coords, config, _seeds(seed, 200 + 10 * si + rnd), run, result,
-                            f"zoom{si}")
-            result.best_loss = min(result.best_loss, loss)
-        refined.append(z)
+    h = step.copy()
+    for rnd in range(config.zoom_rounds):
+        h = h / 2
+        starts, loss = _zoom(windows, starts, h, coords, config, _seeds(seed, 200 + rnd), run, result, "zoom")
+        result.best_loss = min(result.best_loss, loss)
+    refined = starts
     result.starts = refined
     return result

@@ -21,6 +21,33 @@ from .uncertainty import covariance, pair_variance
 
 
 
+def warm_up(level, coords, rtol, atol):
+    """A thread compiling the paired Newton step for this image shape while the global stage renders.
+
+    JAX cannot keep a step with host callbacks in its persistent cache, so
+    every process compiles it (several seconds; the first fit of a process
+    cost twice a warm one). The step is compiled on a renderer of zeros: the
+    jit cache is keyed by shapes, not values, and :func:`_solve` reuses it.
+    Errors are left to the real stage.
+    """
+    import threading
+
+    def work():
+        import jax.numpy as jnp
+        from ..bridge import NullRenderer
+        r = NullRenderer(level.scene)
+        args = (jnp.asarray(r.ctl(0, 1, 1)), jnp.asarray(coords.z_ref), jnp.asarray(level.target),
+                jnp.asarray(level.weight), jnp.asarray(1.0), jnp.asarray(level.fit_gain))
+        try:
+            _solve("newton", _estimating(), np.array([1.0, -3.0]), args, max_steps=1, rtol=rtol, atol=atol,
+                   run=_Run(False), stage="warm-up", coords=coords, settled=lambda a, b: True)
+        except Exception:
+            pass
+    t = threading.Thread(target=work, name="thinlens-warm-up", daemon=True)
+    t.start()
+    return t
+
+
 def _scale(level, z, coords, spp, seed, run, integrator, edges):
     """The residual's Gauss-Newton scale c = |J_z|_F / sqrt(2) (normalised per pixel) at ``z``.
 
@@ -98,7 +125,8 @@ class _Stages:
                       lm_step0=self.config.lm_step0,
                       run=self.run, stage=name, coords=self.coords, settled=settled)
 
-    def refine(self, level, z, spp, k, name, *, frac, each=None, one_step=0.0, floor=None, ends=()):
+    def refine(self, level, z, spp, k, name, *, frac, each=None, one_step=0.0, max_rel=math.inf, floor=None,
+               ends=()):
         """Unbiased refinement at ``spp``, ending when a step moves less than ``frac`` standard errors.
 
         Least-squares solvers: Newton's method (optimistix.Newton) on the
@@ -115,7 +143,8 @@ class _Stages:
         args = self._args(level, r.ctl(seeds[0], seeds[1], each or max(1, spp // 2)), 1 / (level.n_used * self.scale ** 2))
         def newton(z0, stage, floor=None, ends=()):
             settled = _within_noise(self.run, level, self.coords, frac, one_step=one_step, floor=floor, ends=ends,
-                                    near=self.config.same_root, drop=(self.config.drop_ratio, self.config.drop_se))
+                                    near=self.config.same_root, drop=(self.config.drop_ratio, self.config.drop_se),
+                                    max_rel=max_rel)
             zr, ok, msg = _solve("newton", _estimating(), z0, args, max_steps=min(self.max_steps, 12), rtol=self.rtol,
                                  atol=self.atol, run=self.run, stage=stage, coords=self.coords,
                                  max_move=self.config.max_move, lm_step0=self.config.lm_step0, settled=settled)
@@ -200,7 +229,8 @@ def _final(full, z, stages, p: _Problem, run):
     cfg, spp = p.config, p.spp
     for rnd in range(4):
         stage = "final" if rnd == 0 else f"final{rnd}"
-        z, ok, msg = stages.refine(full, z, spp, 40 + 2 * rnd, stage, frac=0.25, each=spp, one_step=cfg.one_step)
+        z, ok, msg = stages.refine(full, z, spp, 40 + 2 * rnd, stage, frac=0.25, each=spp, one_step=cfg.one_step,
+                                   max_rel=cfg.one_step_max_rel)
         if not ok or not cfg.precision or not stages.paired:
             return z, ok, msg, spp
         lens = np.array(stages.coords.to_lens_np(z))

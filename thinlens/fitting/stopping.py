@@ -14,7 +14,7 @@ from .solve import _dist
 
 
 def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
-                  one_step=0.0, floor=None, ends=(), near=None, drop=None):
+                  one_step=0.0, floor=None, ends=(), near=None, drop=None, max_rel=None):
     """A ``settled`` test for the paired Newton stages, from the Monte Carlo covariance of the last evaluation.
 
     The standard errors here are the noise's alone (:func:`_noise_covariance`):
@@ -30,7 +30,8 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
     as the stage's result.
 
     ``one_step`` > 0: the stage ends at its first step that moves both
-    parameters by less than ``one_step`` standard errors (``frac`` is then
+    parameters by less than ``one_step`` standard errors and by less than
+    the fraction ``max_rel`` of their values (``frac`` is then
     not used), and the point that step reaches is the result. This is the
     one-step estimator (Le Cam): from a point already within a few standard
     errors of the root, one Newton step of an unbiased estimating equation has
@@ -50,6 +51,7 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
     """
     defaults = FitConfig()
     near = defaults.same_root if near is None else near
+    max_rel = defaults.one_step_max_rel if max_rel is None else max_rel
     drop = (defaults.drop_ratio, defaults.drop_se) if drop is None else drop
     seen, seen_z = [], []
 
@@ -69,7 +71,8 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
         if cov is None:
             return False
         se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(2, np.inf)
-        if np.all(np.abs(b - a) < (one_step if one_step > 0 else frac) * se):
+        short = np.abs(b - a) < (one_step if one_step > 0 else frac) * se
+        if np.all(short) and (one_step == 0 or np.all(np.abs(b - a) < max_rel * np.abs(b))):
             return True
         if len(seen) >= 3 and np.all(np.abs(seen[-1] - seen[-3]) < frac * se):
             # back where it was two steps ago: a two-cycle around the root (fixed seeds make the

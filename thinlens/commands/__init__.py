@@ -1,0 +1,1 @@
+"""Command-line tools behind the console entry points ``thinlens-fit`` and ``thinlens-render``."""
