@@ -45,7 +45,8 @@ def targets(d: Path, size):
     import mitsuba as mi
     import numpy as np
     import thinlens as tl
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
     scene = str(example_path("tilted_plane"))
     out = []
     for i, f in enumerate(FOCUS):

@@ -33,7 +33,8 @@ def main(argv=None):
     import numpy as np
     import thinlens as tl
     from thinlens.batch import fit_sequence
-    from thinlens.scenes import builtin_twin, example_path
+    from thinlens.scenes import example_path
+    from thinlens.camera import builtin_twin
     scene = str(example_path("tilted_plane"))
     size = {"width": args.width, "height": args.height, "spp": args.spp}
     out = Path(args.out or tempfile.mkdtemp(prefix="sequence_demo."))

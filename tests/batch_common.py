@@ -3,7 +3,8 @@ import numpy as np
 
 import thinlens as tl
 from thinlens.batch import Job
-from thinlens.scenes import builtin_twin, example_path
+from thinlens.scenes import example_path
+from thinlens.camera import builtin_twin
 
 SCENE = str(example_path("tilted_plane"))
 SIZE = {"width": "48", "height": "36", "spp": "16"}

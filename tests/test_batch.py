@@ -140,7 +140,7 @@ def test_resume_after_an_interrupted_batch(local_ray, targets, tmp_path):
     assert rows["near"].resumed and rows["near"].worker == first.rows[0].worker
     assert rows["near"].focus_dist == first.rows[0].focus_dist
     assert not rows["far"].resumed and rows["far"].status == "converged"  # the damaged file was redone
-    assert json.loads((tmp_path / "results" / "far.json").read_text())["converged"] is True
+    assert json.loads((tmp_path / "results" / "far.json").read_text())["status"] == "converged"
     assert report.computed == 2
     assert log_ids(tmp_path)[0] == "near" and sorted(log_ids(tmp_path)[1:]) == ["bad", "far"]
 

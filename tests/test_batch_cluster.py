@@ -37,7 +37,7 @@ def test_two_node_cluster_with_working_dir(tmp_path):
     for r in report.rows:
         t = TRUTHS[r.id]
         assert abs(r.focus_dist / t[0] - 1) < 0.1 and abs(r.defocus_angle / t[1] - 1) < 0.15
-        assert json.loads((tmp_path / "out" / "results" / f"{r.id}.json").read_text())["converged"]
+        assert json.loads((tmp_path / "out" / "results" / f"{r.id}.json").read_text())["status"] == "converged"
     # one worker per node (1 CPU each, spread): node ids differ
     nodes = {w["worker"].split("@")[0] for w in report.workers}
     assert len(report.workers) == 2 and len(nodes) == 2, report.workers

@@ -63,9 +63,6 @@ def check_fit_kwargs(fit_kwargs: dict, jobs) -> dict:
         if k not in params or k in ("scene", "target"):
             raise ValueError(f"fit option {k!r}: thinlens.fit takes none such "
                              f"(it takes {', '.join(p for p in params if p not in ('scene', 'target'))})")
-    if "precision" not in params and any(j.precision is not None for j in jobs):
-        bad = next(j for j in jobs if j.precision is not None)
-        raise ValueError(f"job {bad.id!r}: precision={bad.precision!r}, but this thinlens.fit has no precision option")
     return dict(fit_kwargs)
 
 

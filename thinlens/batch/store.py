@@ -53,9 +53,9 @@ FIELDS = tuple(f.name for f in dataclasses.fields(Row))
 
 
 def status_of(result: dict) -> str:
-    """The fit's status: its own ``status`` field where it has one, else from ``converged``."""
+    """The fit's status (``FitResult.status``; ``error`` for a result without one)."""
     s = result.get("status")
-    return s if s in STATUSES else ("converged" if result.get("converged") else "failed")
+    return s if s in STATUSES else "error"
 
 
 def row_from_result(job, result: dict, *, seconds=None, cpu_seconds=None, worker="", resumed=False) -> Row:
@@ -118,7 +118,7 @@ class Store:
         except (OSError, ValueError):
             return None
         if not isinstance(d, dict) or not all(_finite(d.get(k)) for k in ("focus_dist", "defocus_angle")) \
-                or "converged" not in d:
+                or d.get("status") not in STATUSES[:3]:
             return None
         return d
 

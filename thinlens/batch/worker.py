@@ -48,8 +48,8 @@ def error_text(e: BaseException) -> str:
 
 
 def fit_status(result) -> str:
-    """FitResult.status where the fitter has it; before that, from ``converged``."""
-    return getattr(result, "status", "converged" if result.converged else "failed")
+    """The fit's status (converged, undetermined, failed)."""
+    return result.status
 
 
 class FitWorker:
@@ -99,7 +99,7 @@ class FitWorker:
             kw = dict(fit_kwargs)
             if job.init is not None:
                 kw["init"] = job.init
-            if job.precision is not None:  # only where given: fit() gains precision= in another change
+            if job.precision is not None:  # only where given: otherwise fit()'s default
                 kw["precision"] = job.precision
             if job.mask:
                 kw["mask"] = read_mask(job.mask)
