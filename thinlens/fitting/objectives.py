@@ -23,7 +23,10 @@ def _optimistix_solver(name, rtol, atol):
         return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lx.SVD(rcond=1e-3))
     if name == "newton":  # root finding, for the estimating equation of the unbiased refinement
         import lineax as lx
-        return optx.Newton(rtol=rtol, atol=atol, linear_solver=lx.SVD(rcond=1e-3))
+        # rcond 1e-8, not 1e-3: with focus far behind every object only focus_dist * tan(angle/2) is well
+        # determined, and the other direction's eigenvalue fell under 1e-3 of the first -- the solve took
+        # no step along it and the stage "converged" 10% off, 4.9 stderr. Steps are capped (max_move).
+        return optx.Newton(rtol=rtol, atol=atol, linear_solver=lx.SVD(rcond=1e-8))
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     if name == "nelder-mead":
