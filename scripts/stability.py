@@ -267,7 +267,8 @@ def judge_fit(r, truth, *, flag_words=("poorly determined", "not identifiable", 
     """
     vals, se = fit_numbers(r)
     if clean:
-        extra = [w for w in r.warnings if not any(a in w for a in allowed)]
+        # "precision:" says the goal was not reached within max_spp: a cost, not a flag on the answer
+        extra = [w for w in r.warnings if not any(a in w for a in allowed) and not w.startswith("precision:")]
         if extra or not r.converged:
             raise Wrong(f"an identifiable case came back flagged or not converged: {fit_summary(r)}")
     z = [abs(v - t) / s if s > 0 else math.inf for v, t, s in zip(vals, truth, se)]
@@ -784,6 +785,8 @@ def _():
         d.pop("wall_time_s")
         for h in d["history"]:
             h.pop("wall_time")
+        for st in d["stages"]:
+            st.pop("seconds")
     if d1 != d2:
         diff = [k for k in d1 if d1[k] != d2[k]]
         raise Wrong(f"two fits with seed 5 differ in {diff}")

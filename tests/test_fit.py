@@ -124,7 +124,7 @@ def test_result_fields_and_history(small, tmp_path):
     r.to_json(tmp_path / "r.json")
     d = json.loads((tmp_path / "r.json").read_text())
     assert list(d) == ["focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "status",
-                       "message", "warnings", "covariance", "gains", "blur_z", "corner_z", "precision",
+                       "message", "warnings", "covariance", "gains", "blur_z", "corner_z", "loss", "precision",
                        "precision_met", "spp", "stages", "history", "renders", "wall_time_s"]
     assert d["status"] in ("converged", "undetermined", "failed") and (d["status"] == "converged") == r.converged
     assert np.allclose(np.sqrt(np.diag(d["covariance"])), [r.focus_dist_stderr, r.defocus_angle_stderr])

@@ -91,8 +91,8 @@ def session(config: EngineConfig):
     address = config.address or os.environ.get("RAY_ADDRESS") or None
     if address:
         ray.init(address=address, **kw)
-    else:
-        ray.init(num_cpus=config.num_cpus, **kw)
+    else:  # an instance of its own, even where another local Ray is running
+        ray.init(address="local", num_cpus=config.num_cpus, **kw)
     try:
         yield True
     finally:

@@ -250,7 +250,7 @@ def _final(full, z, stages, p: _Problem, run):
                               f"{100 * math.sqrt(own[i]) / abs(lens[i]):.2g}%: more samples cannot reach "
                               f"{100 * cfg.precision:.2g}%")
             return z, ok, msg, spp
-        with np.errstate(divide="ignore"):
+        with np.errstate(all="ignore"):
             need = float(np.max(np.where(goal > own, mc * spp / np.maximum(goal - own, 1e-300), np.inf)))
         nxt = min(p.max_spp, spp * 2 ** max(1, math.ceil(math.log2(min(max(need / spp, 1.0), 2.0 ** 20)))))
         if nxt <= spp:
