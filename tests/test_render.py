@@ -144,20 +144,22 @@ def test_jacobian_through_the_path_integrator_matches_finite_differences(example
     crashed Dr.Jit 1.5 (segfault); each tangent now has its own trace (same seed).
 
     Interior term only, on the texture plane (no silhouettes), central differences at the same
-    seed (common random numbers): measured relative |J - FD| 0.013 / 0.015 (box) and
-    0.013 / 0.015 (gaussian, the film path) at 48x32, 32 spp; h = 4e-3.
+    seed (common random numbers): measured relative |J - FD| 0.013 / 0.015 (box, 48x32, 32 spp)
+    and 0.022 / 0.022 (gaussian, the film path, 24x16, 16 spp: its cost is tracing the path
+    loop once per tangent, 84 s alone on two cores whatever the size); h = 4e-3.
     """
     import mitsuba as mi
     from thinlens.camera import camera_dict, with_sensor
-    scene = example("tilted_plane", width=48, height=32)
+    (w, h_px, spp) = (48, 32, 32) if rfilter == "box" else (24, 16, 16)
+    scene = example("tilted_plane", width=w, height=h_px)
     if rfilter != "box":
-        film = {"type": "hdrfilm", "width": 48, "height": 32, "rfilter": {"type": rfilter}}
+        film = {"type": "hdrfilm", "width": w, "height": h_px, "rfilter": {"type": rfilter}}
         scene = tl.load_scene(with_sensor(scene, camera_dict(scene, film=film)))
     integ = mi.load_dict({"type": "path", "max_depth": 3})
-    _, J = tl.jacobian(scene, focus_dist=4, defocus_angle=3, spp=32, seed=1, integrator=integ, edges=False)
+    _, J = tl.jacobian(scene, focus_dist=4, defocus_angle=3, spp=spp, seed=1, integrator=integ, edges=False)
 
     def r(f, a):
-        return tl.render(scene, focus_dist=f, defocus_angle=a, spp=32, seed=1, integrator=integ)
+        return tl.render(scene, focus_dist=f, defocus_angle=a, spp=spp, seed=1, integrator=integ)
     h = 4e-3
     for k, fd in enumerate(((r(4 + h, 3) - r(4 - h, 3)) / (2 * h), (r(4, 3 + h) - r(4, 3 - h)) / (2 * h))):
         assert np.linalg.norm(J[..., k] - fd) / np.linalg.norm(fd) < 0.05, k

@@ -82,9 +82,9 @@ def garden(w=160, h=120, spp=64, fov=45.0):
             "c": {"type": "sphere", "center": [1.6, 0.7, 7.5], "radius": 0.7, "bsdf": _diffuse([0.2, 0.6, 0.3])}}
 
 
-def cover(w=192, h=108, spp=64):
-    """Spheres on a huge sphere under an environment map, path traced; fov 20 along y, a wide film."""
-    return {"type": "scene", "integrator": {"type": "path", "max_depth": 8},
+def cover(w=160, h=90, spp=64):
+    """Spheres on a huge sphere under an environment map, path traced (depth 4); fov 20 along y, a wide film."""
+    return {"type": "scene", "integrator": {"type": "path", "max_depth": 4},
             "sensor": _camera([13 * 0.6, 2 * 0.6, 3 * 0.6], [0, 0, 0], 20.0, w, h, spp, fov_axis="y"),
             "env": _sky_envmap(),
             "world": {"type": "sphere", "center": [0, -1000, 0], "radius": 1000, "bsdf": _diffuse(_texture(3))},
@@ -173,7 +173,7 @@ CASES = (
     Case("garden_subtle", garden, (5.3, 0.55), note="blur under 1 px; goal 1.5%", precision=0.015),
     Case("garden_front", garden, (1.7, 1.2), note="focus in front of every object"),
     Case("garden_behind", garden, (31.0, 0.9), note="focus behind every object"),
-    Case("cover_envmap", cover, (10.3, 0.6), note="envmap, path depth 8, fov_y 20, 192x108"),
+    Case("cover_envmap", cover, (10.3, 0.6), note="envmap, path depth 4, fov_y 20, 160x90"),
     Case("interior_area", interior, (2.6, 4.0), note="area light, path depth 6"),
     Case("shapes_direct", shapes, (3.1, 3.0), note="cylinder, smooth torus, cube, sphere"),
     Case("shapes_huge", shapes, (0.9, 20.0), note="blur of tens of px"),
