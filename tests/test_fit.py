@@ -329,7 +329,7 @@ def test_a_target_with_a_wider_pixel_filter_is_flagged():
     """box_wall at 128x96, the target rendered with a Gaussian pixel filter, the scene's is box.
 
     The fit takes the extra, depth-independent blur for defocus (+23% on the angle,
-    scripts/target_mismatch.py); its score test must say so. Measured z: -7.6 blind
+    scripts/experiments/target_mismatch.py); its score test must say so. Measured z: -7.6 blind
     (target_mismatch.py), -7.6 and -7.0 here (fit seeds 0 and 1); the box-filter target: -0.2, +0.3.
     """
     from thinlens.camera import camera_dict, with_sensor

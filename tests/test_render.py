@@ -173,7 +173,7 @@ def test_render_lenses_are_the_renders_at_the_same_seed(example, name, integrato
     """The mosaic's tiles are render() at each lens with the same seed, up to float rounding of the film position.
 
     The rounding moves a sample by ~1e-7 of the image; where that carries it across a
-    silhouette one sample of spp changes. ``python scripts/bench_lenses.py`` (96 lenses,
+    silhouette one sample of spp changes. ``python scripts/bench/bench_lenses.py`` (96 lenses,
     three examples, 64x48 at 8 spp, direct and path): RMSE(tiles - renders) at most 1/500
     of the RMSE between two seeds, and at most 4.2e-4 of the values off by more than 1e-4.
     Bounds: 1/100 and 2e-3 (about 5x those). Another seed must be off everywhere.

@@ -64,7 +64,7 @@ def test_compare_builtin_bad_scene(tmp_path):
 
 
 def test_error_vs_time_tiny(tmp_path):
-    p = run_script("error_vs_time.py", "--tiny", "--shared-kernel-cache", "--out", str(tmp_path))
+    p = run_script("bench/error_vs_time.py", "--tiny", "--shared-kernel-cache", "--out", str(tmp_path))
     assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
     cols, rows = read_csv(tmp_path / "forward.csv")
     for c in ("method", "sampler", "spp", "seconds", "rmse"):

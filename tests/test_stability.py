@@ -1,4 +1,4 @@
-"""The stability matrix (scripts/stability.py --quick) ends with every case right (issue 6).
+"""The stability matrix (scripts/bench/stability.py --quick) ends with every case right (issue 6).
 
 One run of the quick subset (about 2-3 minutes on 2 cores): exit status 0,
 the CSV has a row per quick case (at least 20), every row's status is ok,
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-SCRIPT = ROOT / "scripts" / "stability.py"
+SCRIPT = ROOT / "scripts" / "bench" / "stability.py"
 
 
 @pytest.fixture(scope="module")

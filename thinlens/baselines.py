@@ -5,7 +5,7 @@
     clip planes) with either the project's ``dr_thinlens`` camera or Mitsuba's
     built-in C++ ``thinlens`` at ``aperture_radius = focus_dist * tan(defocus_angle/2)``,
     under any of Mitsuba's samplers. Used by ``scripts/compare_builtin.py`` and
-    ``scripts/error_vs_time.py``.
+    ``scripts/bench/error_vs_time.py``.
 ``render_builtin``, ``builtin_jacobian``
     Render such a built-in scene as :func:`thinlens.render` renders a dr_thinlens
     one; its lens Jacobian by Mitsuba's own AD through the C++ camera.

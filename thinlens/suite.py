@@ -1,4 +1,4 @@
-"""Scenes unlike the bundled examples, for the fit suite (``scripts/fit_suite.py``) and its quick tests.
+"""Scenes unlike the bundled examples, for the fit suite (``scripts/bench/fit_suite.py``) and its quick tests.
 
 Each case is a Mitsuba scene dict with a pinhole ``perspective`` camera, a
 truth (focus_dist, defocus_angle) and what the fit should say: the target is

@@ -1,5 +1,5 @@
 """Reference derivatives for validation: central finite differences of Mitsuba's built-in ``thinlens``, and
-weight-map projections to compare Jacobians by (``scripts/validate_edges.py``, ``tests/test_edges.py``)."""
+weight-map projections to compare Jacobians by (``scripts/bench/validate_edges.py``, ``tests/test_edges.py``)."""
 from __future__ import annotations
 
 import mitsuba as mi

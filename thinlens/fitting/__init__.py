@@ -69,7 +69,7 @@ Var I`` prefers less blur. The fix here:
   with two independent half-spp renders, whose expectation is |E I - T|^2
   with no variance term.
 
-``scripts/noise_bias.py`` measures both, before and after.
+``scripts/experiments/noise_bias.py`` measures both, before and after.
 
 The modules, in the data's order: ``checks`` (input) -> ``scene`` (depths,
 integrator) -> ``coords`` -> ``level`` (target, mask, exposure) -> ``search``

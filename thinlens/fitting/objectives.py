@@ -73,7 +73,7 @@ def _estimating():
     that of the joint problem in lens and gain. A leaves out the gain's own
     derivative; the lens directions are nearly orthogonal to the gain's
     (defocus conserves light: projecting the gain out of J raises the lens
-    standard errors by 0.02-1.9% on the examples, ``scripts/target_mismatch.py``), so
+    standard errors by 0.02-1.9% on the examples, ``scripts/experiments/target_mismatch.py``), so
     Newton's convergence and the covariance barely notice.
     """
     import jax

@@ -6,7 +6,7 @@ Prints, per example scene at equal spp and sampler:
 - concentric vs rejection aperture: time ratio and RMSE against a high-spp
   reference at equal spp.
 
-    python scripts/bench_forward.py [--width 256 --height 192 --spp 64 --repeats 15]
+    python scripts/bench/bench_forward.py [--width 256 --height 192 --spp 64 --repeats 15]
 
 Kernels are compiled (and cached on disk) by a warm-up run of each variant first;
 timings are medians of alternating runs, reported as ratios.

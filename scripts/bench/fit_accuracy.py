@@ -5,7 +5,7 @@ For each (focus_dist, defocus_angle) pair, renders the target with Mitsuba's
 built-in thinlens at --target-spp, fits it blind with ``thinlens.fit`` and
 prints the relative errors, the reported standard errors, renders and time.
 
-    python scripts/fit_accuracy.py [--scene tilted_plane] [--width 256 --height 192] [--spp 256]
+    python scripts/bench/fit_accuracy.py [--scene tilted_plane] [--width 256 --height 192] [--spp 256]
                                    [--pairs 3.5,2.5 6,2 2.8,3 2.2,4]
 """
 import argparse

@@ -7,7 +7,7 @@ seed each, defocus_angle fixed at 2.5), fits them with
 line per frame (truth, estimate ± stderr, how it started, renders, seconds)
 and writes the figure (default docs/figures/sequence.png).
 
-    python scripts/sequence_demo.py [--frames 12] [--chunks 2] [--width 48 --height 36 --spp 16] [--out DIR]
+    python scripts/bench/sequence_demo.py [--frames 12] [--chunks 2] [--width 48 --height 36 --spp 16] [--out DIR]
 """
 import argparse
 import os
@@ -15,7 +15,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def main(argv=None):

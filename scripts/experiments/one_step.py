@@ -13,7 +13,7 @@ one-step estimate lies from the iterated result, in the result's standard
 errors. A summary gives the largest and median difference, and how often the
 first step was within the rule.
 
-    python scripts/one_step.py [--seeds 6] [--cases tilted_plane:3.5,2.5 spheres:6.5,3 box_wall:8,2]
+    python scripts/experiments/one_step.py [--seeds 6] [--cases tilted_plane:3.5,2.5 spheres:6.5,3 box_wall:8,2]
 """
 import argparse
 import sys

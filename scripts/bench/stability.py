@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Numerical stability matrix (issue 6): stiff and extreme cases of the lens, the renderer and the fit.
 
-    python scripts/stability.py --out DIR [--quick] [--only NAME[,NAME...]] [--list]
+    python scripts/bench/stability.py --out DIR [--quick] [--only NAME[,NAME...]] [--list]
 
 Every case runs the forward renderer, ``jacobian()`` and, where it applies,
 ``fit()``, and states beforehand what must happen: a finite result that
@@ -904,7 +904,7 @@ def write_reports(rows, out: Path, quick: bool, total_s: float):
             w.writerow({k: r.get(k, "") for k in fields})
     n_ok = sum(r["status"] == "ok" for r in rows)
     lines = [f"# Stability matrix ({'--quick' if quick else 'default'})", "",
-             f"`python scripts/stability.py --out DIR{' --quick' if quick else ''}`: "
+             f"`python scripts/bench/stability.py --out DIR{' --quick' if quick else ''}`: "
              f"{n_ok}/{len(rows)} cases ok, {total_s:.0f} s in all.", "",
              "| case | inputs | expected | actual | error | s | status |", "|---|---|---|---|---|---|---|"]
 

@@ -24,7 +24,7 @@ printed: other users' processes take cores. Ray's per-task overhead: the round t
 call, median of 200. The machine is shared: compare the ratios to the loop
 measured in the same run, not the absolute numbers across runs.
 
-    python scripts/bench_batch.py [--width 48 --height 36 --spp 16] [--near] [--configs 1x1,2x1,2x2,1x2]
+    python scripts/bench/bench_batch.py [--width 48 --height 36 --spp 16] [--near] [--configs 1x1,2x1,2x2,1x2]
 """
 import argparse
 import json
@@ -36,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 FOCUS = [3.0 + 0.1 * i for i in range(8)]
 ANGLE = 2.5
 

@@ -18,7 +18,7 @@ the tiles against the renders next to the RMSE between two seeds of one render, 
 render-equivalents: one primal render at the example's own settings
 (256x192, 64 spp), the fit's unit, timed in the same run (medians of --repeats).
 
-    python scripts/bench_lenses.py [--scenes tilted_plane spheres box_wall] [--integrator direct|path]
+    python scripts/bench/bench_lenses.py [--scenes tilted_plane spheres box_wall] [--integrator direct|path]
 """
 import argparse
 import statistics

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The fit suite: blind fits on scenes unlike the bundled examples (``thinlens.suite``), with a pass rule.
 
-    python scripts/fit_suite.py --out DIR [--cases a,b,...] [--scale K] [--target-spp N]
+    python scripts/bench/fit_suite.py --out DIR [--cases a,b,...] [--scale K] [--target-spp N]
                                 [--precision P] [--seed S]
 
 Each case's target is Mitsuba's ``thinlens`` at the truth (``--target-spp``,
@@ -20,18 +20,6 @@ import time
 from pathlib import Path
 
 
-def _re_seconds(scene) -> float:
-    """Seconds of one render at the scene's spp (the render-equivalent), warm: the best of three."""
-    import thinlens as tl
-    tl.render(scene, seed=1)
-    times = []
-    for k in range(3):
-        t = time.perf_counter()
-        tl.render(scene, seed=2 + k)
-        times.append(time.perf_counter() - t)
-    return min(times)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True)
@@ -43,13 +31,14 @@ def main(argv=None):
     args = ap.parse_args(argv)
     import thinlens as tl
     from thinlens import suite
+    from thinlens.benchmarks import render_seconds
     cases = [suite.case(n) for n in args.cases.split(",")] if args.cases else list(suite.CASES)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for c in cases:
         scene, target, blur = suite.scene_and_target(c, scale=args.scale, target_spp=args.target_spp)
-        re_s = _re_seconds(scene)
+        re_s = render_seconds(scene)
         t = time.perf_counter()
         try:
             goal = c.precision if args.precision is None else args.precision

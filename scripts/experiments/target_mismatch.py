@@ -22,13 +22,13 @@ depth-independent blur (``thinlens.fitting.blur_misfit``, z in the fit's
 message, a warning beyond BLUR_Z) should flag it. Its null distribution:
 targets with the scene's own filter at --null-seeds target and fit seeds.
 
-    python scripts/target_mismatch.py [--scenes tilted_plane spheres] [--width 128 --height 96] [--spp 64]
+    python scripts/experiments/target_mismatch.py [--scenes tilted_plane spheres] [--width 128 --height 96] [--spp 64]
 """
 import argparse
 import math
 import sys
 
-from bench_fit import TRUTHS  # a lens per example
+from thinlens.benchmarks import TRUTHS  # a lens per example
 
 
 def main(argv=None):

@@ -15,7 +15,7 @@ thinlens at --target-spp, seed k), fit each (from a start near the truth, at
   minus the target); the ratio spread / CRLB (>= 1; 1 is an efficient
   estimator for white noise).
 
-    python scripts/coverage.py [--draws 20] [--width 64 --height 48] [--spp 64] [--target-spp 64] [--plain-sandwich]
+    python scripts/experiments/coverage.py [--draws 20] [--width 64 --height 48] [--spp 64] [--target-spp 64] [--plain-sandwich]
 """
 import argparse
 import math

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Error against wall time: forward rendering over an spp ladder, and lens fitting by each method.
 
-    python scripts/error_vs_time.py --out DIR [--quick | --tiny] [--skip-forward] [--skip-fit]
+    python scripts/bench/error_vs_time.py --out DIR [--quick | --tiny] [--skip-forward] [--skip-fit]
 
 Forward. RMSE against a high-spp reference (Mitsuba's built-in thinlens,
 independent sampler; its own noise is estimated by splitting it in halves and
@@ -458,7 +458,7 @@ def write_csv(path, columns, rows):
 def summary_md(mode, cfg, fw, fit_rows, errors, argv):
     import platform
     lines = [f"# Error against run time ({mode} configuration)", "",
-             f"Command: `python scripts/error_vs_time.py {' '.join(argv)}`", "",
+             f"Command: `python scripts/bench/error_vs_time.py {' '.join(argv)}`", "",
              f"Machine: {machine()}; Python {platform.python_version()}.", ""]
     if fw:
         lines += forward_md(fw, cfg)

@@ -1,8 +1,8 @@
 """Validate the lens Jacobian's edge term against finite differences of Mitsuba's thinlens.
 
-    .venv/bin/python scripts/validate_edges.py                  # full size, both scenes, ~ minutes
-    .venv/bin/python scripts/validate_edges.py --width 64 --height 48 --seeds 8 --spp 512
-    .venv/bin/python scripts/validate_edges.py --fit            # also the Gauss-Newton check
+    .venv/bin/python scripts/bench/validate_edges.py                  # full size, both scenes, ~ minutes
+    .venv/bin/python scripts/bench/validate_edges.py --width 64 --height 48 --seeds 8 --spp 512
+    .venv/bin/python scripts/bench/validate_edges.py --fit            # also the Gauss-Newton check
 
 Regenerates the reference every run (nothing is cached): for each scene and
 seed s, central differences of the built-in ``thinlens`` with common random
@@ -38,7 +38,7 @@ from thinlens import edges as E  # noqa: E402
 from thinlens import camera as C  # noqa: E402
 from thinlens import validation as V  # noqa: E402
 
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 LENSES = {"spheres": dict(focus_dist=6.5, defocus_angle=3.0),
           "box_wall": dict(focus_dist=8.0, defocus_angle=3.0)}
 PNAMES = ("focus_dist", "angle")

@@ -1,14 +1,14 @@
 #!/usr/bin/env python3
 """Blind-fit cost in render-equivalents (RE): a process's first fit against its warm ones, per example.
 
-    python scripts/bench_first_fit.py [--scenes tilted_plane spheres box_wall] [--warm 3] [--precision P]
+    python scripts/bench/bench_first_fit.py [--scenes tilted_plane spheres box_wall] [--warm 3] [--precision P]
 
 Each scene runs in a fresh Python process (as ``scripts/fit_focus.py`` does):
 one render at the scene's settings is timed (best of 5, the RE), then the
 process's first blind fit (JAX traces and compiles its solver steps then;
 Dr.Jit's kernels come from its on-disk cache when this machine has rendered
 the scene before) and ``--warm`` more at other seeds. Targets: Mitsuba's
-``thinlens`` at ``bench_fit.TRUTHS`` and 1024 spp. Prints RE per fit, the
+``thinlens`` at ``thinlens.benchmarks.TRUTHS`` and 1024 spp. Prints RE per fit, the
 warm median and first / warm median.
 """
 import argparse
@@ -17,24 +17,17 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 
 def one_scene(name: str, warm: int, precision) -> dict:
-    import mitsuba as mi
-    import numpy as np
-
     import thinlens as tl
+    from thinlens.benchmarks import TRUTHS, builtin_target, render_seconds
     from thinlens.scenes import example_path
-    from thinlens.camera import builtin_twin
-    sys.path.insert(0, str(Path(__file__).parent))
-    from bench_fit import TRUTHS
     truth = TRUTHS[name]
     scene = tl.load_scene(example_path(name))
     tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
-    target = np.array(mi.render(builtin_twin(scene), spp=1024, seed=31337), dtype=np.float32)
-    tl.render(scene, seed=1)
-    unit = min(_timed(lambda k=k: tl.render(scene, seed=2 + k)) for k in range(5))
+    target = builtin_target(scene, spp=1024)
+    unit = render_seconds(scene, repeats=5)
     fits = []
     for seed in range(warm + 1):
         t = time.perf_counter()
@@ -43,12 +36,6 @@ def one_scene(name: str, warm: int, precision) -> dict:
                          err=[r.focus_dist / truth[0] - 1, r.defocus_angle / truth[1] - 1],
                          stages={s["stage"]: round(s["seconds"] / unit, 1) for s in r.stages}))
     return dict(scene=name, unit_s=unit, fits=fits)
-
-
-def _timed(fn) -> float:
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
 
 
 def main(argv=None):

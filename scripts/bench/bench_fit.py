@@ -28,16 +28,13 @@ thinlens at --target-spp, at the example's own film size and spp unless
   Nelder–Mead vertex or an Adam step happens to land near the truth depends
   on where it starts, hence several.
 
-    python scripts/bench_fit.py [--scenes tilted_plane] [--width 128 --height 96] [--spp 64] [--starts 4]
+    python scripts/bench/bench_fit.py [--scenes tilted_plane] [--width 128 --height 96] [--spp 64] [--starts 4]
 """
 import argparse
 import statistics
 import sys
 import time
 
-
-#: A lens per example, inside its depth range (the first pair of scripts/fit_accuracy.py's runs).
-TRUTHS = {"tilted_plane": (3.5, 2.5), "spheres": (6.5, 3.0), "box_wall": (8.0, 2.0)}
 #: Directions of the common starts: signs of the offsets of (focus_dist, defocus_angle).
 STARTS = ((1, -1), (-1, 1), (1, 1), (-1, -1))
 
@@ -92,15 +89,11 @@ def main(argv=None):
     ap.add_argument("--adam-iters", type=int, default=150)
     ap.add_argument("--repeats", type=int, default=3, help="blind fits after the first (other seeds)")
     args = ap.parse_args(argv)
-
-    import mitsuba as mi
-    import numpy as np
-
     import thinlens as tl
     from thinlens.baselines import adam_fit
     from thinlens.cli import parse_pair
     from thinlens.scenes import example_path
-    from thinlens.camera import builtin_twin
+    from thinlens.benchmarks import TRUTHS, builtin_target
 
     rows = []
     for name in args.scenes:
@@ -110,7 +103,7 @@ def main(argv=None):
         spp = int(tl.sensor_of(scene).sampler().sample_count()) if args.spp is None else args.spp
         h, w = tl.film_size(scene)
         tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
-        target = np.array(mi.render(builtin_twin(scene), spp=args.target_spp, seed=31337), dtype=np.float32)
+        target = builtin_target(scene, spp=args.target_spp)
         def unit_renders(n=5):
             ts = []
             for k in range(n):

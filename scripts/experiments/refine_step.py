@@ -13,13 +13,12 @@ evaluations (every candidate's) and final-stage evaluations per fit, the fit
 time in render-equivalents (one primal render at the example's settings,
 timed in the same run), and the largest |error| / stderr of the two parameters.
 
-    python scripts/refine_step.py [--steps 0 2 4 8] [--seeds 6] [--scenes tilted_plane spheres box_wall]
+    python scripts/experiments/refine_step.py [--steps 0 2 4 8] [--seeds 6] [--scenes tilted_plane spheres box_wall]
 """
 import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 
 
 def main(argv=None):
@@ -30,14 +29,10 @@ def main(argv=None):
     ap.add_argument("--target-spp", type=int, default=2048)
     args = ap.parse_args(argv)
 
-    import mitsuba as mi
-    import numpy as np
 
     import thinlens as tl
     from thinlens.scenes import example_path
-    from thinlens.camera import builtin_twin
-    sys.path.insert(0, str(Path(__file__).parent))
-    from bench_fit import TRUTHS
+    from thinlens.benchmarks import TRUTHS, builtin_target
 
     chosen = tl.FitConfig().refine_step
     print("| scene | refine_step | refinement evaluations per fit | final evaluations | fit (RE), median (range) "
@@ -48,7 +43,7 @@ def main(argv=None):
         scene = tl.load_scene(example_path(name))
         spp = int(tl.sensor_of(scene).sampler().sample_count())
         tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
-        target = np.array(mi.render(builtin_twin(scene), spp=args.target_spp, seed=31337), dtype=np.float32)
+        target = builtin_target(scene, spp=args.target_spp)
         tl.fit(scene, target, spp=spp, progress=False, seed=0)  # compile the solver steps and kernels
 
         def unit():

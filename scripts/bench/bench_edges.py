@@ -1,6 +1,6 @@
 """Cost of the lens Jacobian with the edge term, over one primal render at equal spp.
 
-    .venv/bin/python scripts/bench_edges.py [--scene spheres] [--width 256 --height 192 --spp 64]
+    .venv/bin/python scripts/bench/bench_edges.py [--scene spheres] [--width 256 --height 192 --spp 64]
 
 Times, in one process and after one warm-up call each (kernel compilation is
 cached), the fastest of --repeat calls (the CPUs are shared) of: thinlens.render (primal),
@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 import thinlens as tl  # noqa: E402
 from thinlens import edges as E  # noqa: E402
 
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def timed(fns, repeat):

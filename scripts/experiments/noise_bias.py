@@ -16,7 +16,7 @@ for each solver given, and prints the mean relative error of each parameter
 with its standard error over seeds (a bias shows as a mean many standard
 errors from zero).
 
-    python scripts/noise_bias.py [--spp 64] [--seeds 6] [--width 96 --height 72]
+    python scripts/experiments/noise_bias.py [--spp 64] [--seeds 6] [--width 96 --height 72]
 """
 import argparse
 import math
