@@ -124,21 +124,21 @@ def test_a_renderer_error_is_one_line_and_exit_1(target, tmp_path, monkeypatch):
     """A non-finite Jacobian inside the solver's callback reaches the user as one line naming the lens."""
     import contextlib
     import io
-    import sys as _sys
     from thinlens.cli import run as cli_run
-    render_mod = _sys.modules["thinlens.render"]  # (thinlens.render is also the function)
-    real = render_mod.jacobian
+    from thinlens import bridge
+    from thinlens.render import RenderError
+    real = bridge.jacobian  # what the solver's callback renders through
 
     def broken(scene, **kw):
         img, jac = real(scene, **kw)
         if kw.get("spp") and kw["spp"] >= 8:  # the solver's evaluations (the scale's Jacobian is at spp 2)
             jac[0, 0, 0, 0] = np.nan
             if not np.all(np.isfinite(jac)):
-                raise render_mod.RenderError(f"jacobian at lens (focus_dist={kw['focus_dist']:.6g}, "
+                raise RenderError(f"jacobian at lens (focus_dist={kw['focus_dist']:.6g}, "
                                              f"defocus_angle={kw['defocus_angle']:.6g}) produced 1 non-finite "
                                              "derivatives")
         return img, jac
-    monkeypatch.setattr(render_mod, "jacobian", broken)
+    monkeypatch.setattr(bridge, "jacobian", broken)
     out = tmp_path / "r.json"
     err = io.StringIO()
     with contextlib.redirect_stderr(err):

@@ -173,18 +173,18 @@ def test_mosaic_equals_single_renders_with_filter():
 
 
 def test_with_target_filter():
+    from thinlens.camera import camera_dict, with_sensor, with_target_filter
     sc = tl.load_scene(SCENE, width=W, height=H, spp=4, **LENS)
-    out = F.with_target_filter(sc, "blackman-harris:1.5")
+    out = with_target_filter(sc, "blackman-harris:1.5")
     assert tl.sensor_of(out).pixel_filter.spec == "blackman-harris:1.5"
     assert tl.get_lens(out) == pytest.approx(tl.get_lens(sc))
     assert tl.sensor_of(sc).pixel_filter.is_identity  # the input is left alone
     with pytest.raises(ValueError, match="unknown filter"):
-        F.with_target_filter(sc, "sinc")
-    from thinlens.camera import camera_dict, with_sensor
+        with_target_filter(sc, "sinc")
     g = with_sensor(sc, camera_dict(sc, film={"type": "hdrfilm", "width": W, "height": H,
                                               "rfilter": {"type": "gaussian"}}))
     with pytest.raises(ValueError, match="rfilter"):
-        F.with_target_filter(g, "gaussian")
+        with_target_filter(g, "gaussian")
 
 
 def test_light_tracing_refused_with_filter():

@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import time
 
+import mitsuba as mi
 import numpy as np
+
+from .camera import builtin_twin
+from .render import render
 
 #: A lens per example, inside its depth range.
 TRUTHS = {"tilted_plane": (3.5, 2.5), "spheres": (6.5, 3.0), "box_wall": (8.0, 2.0)}
@@ -17,8 +21,6 @@ TRUTHS = {"tilted_plane": (3.5, 2.5), "spheres": (6.5, 3.0), "box_wall": (8.0, 2
 
 def builtin_target(scene, *, spp: int, seed: int = 31337) -> np.ndarray:
     """Mitsuba's ``thinlens`` at the scene's current lens, same pose, film and integrator, as float32 (H, W, C)."""
-    import mitsuba as mi
-    from .camera import builtin_twin
     return np.array(mi.render(builtin_twin(scene), spp=int(spp), seed=int(seed)), dtype=np.float32)
 
 
@@ -31,6 +33,5 @@ def timed(fn) -> float:
 
 def render_seconds(scene, *, repeats: int = 3) -> float:
     """One render-equivalent (RE): the best of ``repeats`` warm renders at the scene's settings, after one to compile."""
-    from .render import render
     render(scene, seed=1)
     return min(timed(lambda k=k: render(scene, seed=2 + k)) for k in range(repeats))

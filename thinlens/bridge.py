@@ -43,7 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .render import RenderError, _first_line
+from .backend import new_scope
+from .camera import film_size, sensor_of
+from .render import RenderError, _first_line, jacobian, render, render_windows
 
 jax.config.update("jax_enable_x64", True)
 
@@ -60,7 +62,11 @@ _HANDLES = itertools.count(1)
 
 
 class Renderer:
-    """Host side of the bridge: a scene, its integrator and edge switch, under an integer handle.
+    """The fit's one way to the renderer: a scene, its integrator and edge switch, under an integer handle.
+
+    JAX's callbacks find it by its handle; the fit's other steps call its
+    methods directly. Either way a renderer error is kept for
+    :func:`take_error` and re-raised.
 
     ``counter``, if given, is called on the host after each renderer call as
     ``counter(kind, params, images, jacobians)``; kind is "render",
@@ -69,7 +75,6 @@ class Renderer:
     """
 
     def __init__(self, scene, *, integrator=None, edges=True, counter=None):
-        from .camera import film_size
         self.scene, self.integrator, self.edges, self.counter = scene, integrator, edges, counter
         h, w = film_size(scene)
         self.shape = (h, w, _channels(scene))
@@ -86,7 +91,6 @@ class Renderer:
     # error is kept (take_error) so that the caller can raise it as one readable line.
 
     def _call(self, kind, f, a, fn, **kw):
-        from .backend import new_scope
         new_scope()
         try:
             return fn(self.scene, focus_dist=f, defocus_angle=a, **kw)
@@ -98,13 +102,18 @@ class Renderer:
             new_scope()
 
     def render(self, f, a, seed, spp):
-        from .render import render
         return self._call("render", f, a, render, spp=spp or None, seed=seed, integrator=self.integrator)
 
     def jacobian(self, f, a, seed, spp):
-        from .render import jacobian
         kw = {} if self.edges is True else {"edges": self.edges}
         return self._call("jacobian", f, a, jacobian, spp=spp or None, seed=seed, integrator=self.integrator, **kw)
+
+    def windows(self, lenses, origins, size, seed, spp):
+        """:func:`thinlens.render.render_windows` of the scene at ``lenses``: (n_lenses, n_win * h, w, C)."""
+        f, a = lenses[0]
+        return self._call(f"windows at {len(lenses)} lenses, the first", f, a,
+                          lambda scene, focus_dist, defocus_angle, **kw: render_windows(scene, lenses, origins, size, **kw),
+                          spp=spp, seed=seed, integrator=self.integrator)
 
     def notify(self, kind, f, a, imgs, jacs=None):
         if self.counter is not None:
@@ -252,5 +261,4 @@ def lens_image(scene, *, spp=None, seed=0, jac_seed=None, integrator=None, edges
 
 def _channels(scene) -> int:
     """Channels of the developed image (the film's base channels: rgb 3, rgba 4, luminance 1, ...)."""
-    from .camera import sensor_of
     return int(sensor_of(scene).film().base_channels_count())

@@ -16,7 +16,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import sensor as _sensor
+from . import filters as _filters, sensor as _sensor
+from .lensterms import mitsuba_params as builtin_thinlens_params
 from .sensor import _matrix, _scalar, check_defocus_angle, check_focus_dist
 
 
@@ -121,7 +122,6 @@ def camera_dict(scene, kind: str = "dr_thinlens", *, focus_dist=None, defocus_an
     otherwise the scene's film object is shared and its sampler cloned (same type and
     sample count: a seed gives the same samples).
     """
-    from .lensterms import mitsuba_params as builtin_thinlens_params
     s = sensor_of(scene)
     f0, a0 = get_lens(scene)
     f = f0 if focus_dist is None else focus_dist
@@ -156,8 +156,34 @@ def builtin_twin(scene, kind: str = "thinlens"):
 
 def set_builtin_lens(scene, focus_dist, defocus_angle):
     """Set the built-in ``thinlens`` first sensor of ``scene`` to the lens (focus_dist, defocus_angle)."""
-    from .lensterms import mitsuba_params as builtin_thinlens_params
     p = mi.traverse(scene.sensors()[0])
     for k, v in builtin_thinlens_params(focus_dist, defocus_angle).items():
         p[k] = v
     p.update()
+
+
+def with_target_filter(scene, spec):
+    """``scene`` (a thinlens scene: first sensor dr_thinlens) whose camera renders with the pixel filter ``spec``.
+
+    Returns a new scene (shapes, emitters and integrator shared) whose
+    dr_thinlens has ``pixel_filter = spec`` -- the importance-sampled warp --
+    and a box film: for every filter, Mitsuba-native ones included. Mitsuba's
+    own ``rfilter`` would give the same image in expectation (checked for the
+    Gaussian in ``tests/test_filters.py``) but splats each sample into its
+    neighbours: neighbouring pixels' noise is correlated, the film gets a
+    sample border and ``render_lenses`` falls back to one render per lens.
+    The warp keeps every sample in its own pixel. The scene's lens,
+    pose, fov, clip planes, aperture map, film size and sampler are kept; a
+    film whose rfilter is not a box is refused (the target's filter replaces
+    the film's, it does not compound it).
+    """
+    pf = _filters.parse(spec)
+    s = sensor_of(scene)
+    film = s.film()
+    rf = film.rfilter()
+    if rf.class_name() != "BoxFilter" or rf.radius() > 0.5 + 1e-6:
+        raise ValueError(f"with_target_filter: the scene's film already has the rfilter {rf.class_name()} "
+                         f"(radius {rf.radius():g} px); give it a box film")
+    d = camera_dict(scene)
+    d["pixel_filter"] = pf.spec
+    return with_sensor(scene, d)

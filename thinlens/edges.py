@@ -63,6 +63,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .aperture import polar
+from .camera import sensor_of, set_lens
 from .sensor import _matrix
 
 #: Edge samples per pixel that :func:`boundary_jacobian` draws when called on its own.
@@ -542,7 +544,6 @@ def _edge_points(tabs: _Tables, cam: _Camera, n: int, sampler, perm_seed):
     polar map of a jittered m x m grid cell, cells randomly paired with the
     curve samples (a Kensler permutation).
     """
-    from .aperture import polar
     F, U = mi.Float64, mi.UInt32
     i = dr.arange(U, n)
     total = dr.opaque(F, tabs.total)
@@ -683,7 +684,6 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
     run in one Dr.Jit kernel per batch of ``max_batch`` samples; the lens enters it
     as opaque values, so one kernel serves every lens of a film size and budget.
     """
-    from .camera import sensor_of, set_lens
     if sensor is None:
         sensor = sensor_of(scene)
     if focus_dist is not None or defocus_angle is not None:

@@ -61,7 +61,7 @@ its pixel's border can be taken for the neighbour's, and lands on the far
 side of the filter (probability ~1e-5 per sample; it is why a mosaic tile
 and a single render differ in a handful of samples).
 
-Known-filter route of the fit: :func:`with_target_filter` gives a scene whose
+Known-filter route of the fit: :func:`thinlens.camera.with_target_filter` gives a scene whose
 dr_thinlens renders the target renderer's filter.
 """
 from __future__ import annotations
@@ -71,6 +71,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
 
 #: Inverse-CDF table entries (uniform in the CDF) of a filter's 1D distribution: a tail bin holds 1.5e-5 of
 #: the mass (at 4096 the Gaussian's last 0.25 px was one uniform bin, visible in a 4e5-draw histogram).
@@ -247,32 +248,3 @@ def _build(kind, param, radius) -> PixelFilter:
 #: Mitsuba's rfilters and their specs here (same kernels: see the module's table).
 MITSUBA_RFILTERS = {"box": "box", "tent": "tent", "gaussian": "gaussian", "mitchell": "mitchell",
                     "catmullrom": "catmullrom", "lanczos": "lanczos"}
-
-
-def with_target_filter(scene, spec):
-    """``scene`` (a thinlens scene: first sensor dr_thinlens) whose camera renders with the pixel filter ``spec``.
-
-    Returns a new scene (shapes, emitters and integrator shared) whose
-    dr_thinlens has ``pixel_filter = spec`` -- the importance-sampled warp --
-    and a box film: for every filter, Mitsuba-native ones included. Mitsuba's
-    own ``rfilter`` would give the same image in expectation (checked for the
-    Gaussian in ``tests/test_filters.py``) but splats each sample into its
-    neighbours: neighbouring pixels' noise is correlated, the film gets a
-    sample border and ``render_lenses`` falls back to one render per lens.
-    The warp keeps every sample in its own pixel. The scene's lens,
-    pose, fov, clip planes, aperture map, film size and sampler are kept; a
-    film whose rfilter is not a box is refused (the target's filter replaces
-    the film's, it does not compound it).
-    """
-    from . import camera
-    from .camera import sensor_of
-    pf = parse(spec)
-    s = sensor_of(scene)
-    film = s.film()
-    rf = film.rfilter()
-    if rf.class_name() != "BoxFilter" or rf.radius() > 0.5 + 1e-6:
-        raise ValueError(f"with_target_filter: the scene's film already has the rfilter {rf.class_name()} "
-                         f"(radius {rf.radius():g} px); give it a box film")
-    d = camera.camera_dict(scene)
-    d["pixel_filter"] = pf.spec
-    return camera.with_sensor(scene, d)

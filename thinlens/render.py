@@ -9,14 +9,17 @@ derivatives with respect to ``focus_dist`` (per world unit) and
 from __future__ import annotations
 
 import collections
+import warnings
 from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from tqdm import tqdm
 
-from . import backend, camera, lensterms
+from . import backend, camera, edges as _edges, filters, lensterms
 from .camera import film_size, get_lens, is_dr_thinlens, pixel_format, sampler_seed, sensor_of, set_lens
+from .mosaic import format_offsets
 from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist
 
 
@@ -103,7 +106,6 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
     sensor's values. Raises ValueError on bad input.
     """
     if pixel_filter is not None:
-        from . import filters
         pixel_filter = filters.parse(pixel_filter).spec
     if focus_dist is not None:
         check_focus_dist(focus_dist)
@@ -218,7 +220,6 @@ _MOSAICS_KEPT = 4
 def _mosaic_scene(scene, tile, tiles, spp, offsets):
     """The scene with a mosaic sensor of ``tiles`` tiles of ``tile`` px (and window ``offsets``), reused while the
     scene, its camera (pose, fov, clip planes, filter) and the layout stay the same."""
-    from .mosaic import format_offsets
     s = sensor_of(scene)
     film, base_seed = _mosaic_film(s.film()), sampler_seed(s.sampler())
     (w, h), (nx, ny) = tile, tiles
@@ -444,9 +445,7 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
         dr.disable_grad(f, a)
         p.update()
     if edges:
-        from . import edges as _edges
         if not s.pixel_filter.is_identity:
-            import warnings
             warnings.warn(f"jacobian: the edge term with pixel_filter {s.pixel_filter.spec!r} weights edge points "
                           "by the filter's kernel (thinlens.edges._splat); unlike the box's, it is not yet "
                           "validated against finite differences (one of 4 pixel-level projections was 3.3 se "
@@ -474,7 +473,6 @@ def render_progressive(scene, *, focus_dist=None, defocus_angle=None, spp=None, 
     if len(passes) == 1:
         return render(scene, focus_dist=focus_dist, defocus_angle=defocus_angle, spp=total, seed=seed,
                       integrator=integrator)
-    from tqdm import tqdm
     acc = None
     with tqdm(total=total, unit="spp", desc="render", delay=2.0, disable=not progress, leave=False) as bar:
         for k, n in enumerate(passes):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -137,6 +138,17 @@ def shapes(w=160, h=120, spp=64, fov=40.0, ply_dir=None):
             "ball": {"type": "sphere", "center": [-0.2, 0.5, 6.0], "radius": 0.5, "bsdf": _diffuse(_texture(11))}}
 
 
+#: A Blender Cycles render and its Mitsuba description (``tests/data/cycles``: data, with the script that made it).
+CYCLES = Path(__file__).resolve().parents[1] / "tests" / "data" / "cycles"
+
+
+def cycles(w=96, h=72, spp=64):
+    """Three meshed spheres over a two-tone ground, as Blender Cycles rendered them (``CYCLES/scene.xml``)."""
+    if not (CYCLES / "scene.xml").exists():
+        raise FileNotFoundError(f"suite: the Cycles case needs a checkout's {CYCLES}")
+    return str(CYCLES / "scene.xml")
+
+
 def wide(w=128, h=96, spp=64):
     """Cubes and spheres seen with a 70-degree fov; direct lighting."""
     d = shapes(w, h, spp, fov=70.0)
@@ -166,6 +178,8 @@ class Case:
     note: str = ""
     target_spp: int = 2048
     precision: float = 0.005      # the goal the fit is given (and held to)
+    target_file: str | None = None    # another renderer's image instead of Mitsuba's thinlens
+    target_filter: str | None = None  # that image's pixel filter, given to the fit
 
 
 CASES = (
@@ -181,6 +195,8 @@ CASES = (
     Case("garden_macro", garden, (0.93, 9.0), note="macro: focus 0.93, 9 deg"),
     Case("pinhole", shapes, (3.3, 0.004), expect="undetermined", note="blur < 0.1 px: angle ~0, focus free"),
     Case("single_plane", plane, (2.9, 2.6), expect="undetermined", note="one depth"),
+    Case("cycles_bh", cycles, (5.2, 2.2034122304127495), note="Blender Cycles, Blackman-Harris 1.5 px (given)",
+         target_file=str(CYCLES / "target.exr"), target_filter="blackman-harris:1.5"),
 )
 
 
@@ -200,6 +216,8 @@ def scene_and_target(c: Case, *, scale: int = 1, spp: int = 64, target_spp=None,
     from .fitting.scene import _max_blur_px, scene_depths
     from .render import load_scene
     from .camera import builtin_twin
+    if c.target_file is not None:
+        return _file_case(c, scale, spp)
     d = c.build()
     film = d["sensor"]["film"]
     film["width"], film["height"] = film["width"] // scale, film["height"] // scale
@@ -208,6 +226,18 @@ def scene_and_target(c: Case, *, scale: int = 1, spp: int = 64, target_spp=None,
     target = np.array(mi.render(builtin_twin(scene), spp=target_spp or c.target_spp, seed=seed), dtype=np.float32)
     blur = _max_blur_px(scene, c.truth, scene_depths(scene))
     return scene, target, blur
+
+
+def _file_case(c: Case, scale: int, spp: int):
+    """A case whose target is another renderer's image (its own size: ``scale`` must be 1)."""
+    from .fitting.scene import _max_blur_px, scene_depths
+    from .imageio import read_image
+    from .render import load_scene
+    if scale != 1:
+        raise ValueError(f"suite: case {c.name} has a fixed target image; scale must be 1, not {scale}")
+    scene = load_scene(c.build(), focus_dist=c.truth[0], defocus_angle=c.truth[1], spp=spp)
+    target = read_image(c.target_file).astype(np.float32)[..., :3]
+    return scene, target, _max_blur_px(scene, c.truth, scene_depths(scene))
 
 
 def errors(result, truth):

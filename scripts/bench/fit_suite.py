@@ -42,7 +42,7 @@ def main(argv=None):
         t = time.perf_counter()
         try:
             goal = c.precision if args.precision is None else args.precision
-            r = tl.fit(scene, target, precision=goal, seed=args.seed, progress=False)
+            r = tl.fit(scene, target, precision=goal, seed=args.seed, progress=False, target_filter=c.target_filter)
         except Exception as e:  # recorded, the suite goes on
             rows.append(dict(case=c.name, note=c.note, blur_px=f"{blur:.2f}", status="error", verdict=str(e)[:120]))
             print(c.name, "error:", e, flush=True)

@@ -96,7 +96,7 @@ def main(argv=None):
     target = tl.read_image(args.target)
     scene = tl.load_scene(args.scene, **parse_defines(args.defines))
     if args.target_filter is not None:
-        from thinlens.filters import with_target_filter
+        from thinlens.camera import with_target_filter
         scene = with_target_filter(scene, args.target_filter)
     kw = {} if not args.no_edges else {"edges": False}
     from thinlens.render import RenderError

@@ -6,8 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import EXPOSURES, FitConfig, SOLVERS
-
+from ..camera import camera_dict, film_size, pixel_format, sensor_of, with_sensor
+from ..sensor import check_defocus_angle, check_focus_dist
+from .config import EXPOSURES, SOLVERS, FitConfig
 
 
 def _rgb_scene(scene, target):
@@ -17,8 +18,6 @@ def _rgb_scene(scene, target):
     are RGB, and alpha carries no blur that the colour does not. Shapes, emitters,
     pose, sampler and pixel filter are the scene's; other pixel formats are refused.
     """
-    from ..camera import pixel_format, sensor_of
-    from ..camera import camera_dict, with_sensor
     film = sensor_of(scene).film()
     fmt = pixel_format(film).get("pixel_format", "rgb")  # {} for another film than hdrfilm: left as it is
     if fmt == "rgb":
@@ -36,7 +35,6 @@ def _rgb_scene(scene, target):
 
 
 def _check_target(scene, target, mask, warnings):
-    from ..camera import film_size, sensor_of
     t = np.asarray(target, dtype=np.float64)
     if t.ndim == 2:
         t = t[..., None]
@@ -95,7 +93,6 @@ def _hot_pixels(t, weight, factor=10.0):
 
 
 def _check_init(init):
-    from ..sensor import check_defocus_angle, check_focus_dist
     if init is None:
         return None
     try:
@@ -127,7 +124,6 @@ class _Problem:
 
     @classmethod
     def make(cls, scene, target, *, init, spp, max_spp, solver, mask, exposure, config):
-        from ..camera import sensor_of
         if solver not in SOLVERS:
             raise ValueError(f"solver: unknown value {solver!r}; expected one of {', '.join(SOLVERS)}")
         if exposure not in EXPOSURES:

@@ -3,8 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-
-
+from .search import SearchConfig
 
 SOLVERS = ("levenberg-marquardt", "gauss-newton", "bfgs", "nelder-mead")
 
@@ -75,7 +74,6 @@ class FitConfig:
     blur_z: float = 5.0
 
     def __post_init__(self):
-        from .search import SearchConfig
         if self.search is None:
             object.__setattr__(self, "search", SearchConfig())
         if self.precision is not None and not (0 <= self.precision < 1):

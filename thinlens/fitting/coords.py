@@ -4,9 +4,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import jax.numpy as jnp
 import numpy as np
-
-
 
 
 @dataclass(frozen=True)
@@ -43,7 +42,6 @@ class Coords:
 
 def _to_lens(z, z_ref):
     """JAX: internal (s, v) -> [focus_dist, defocus_angle], clamped into the valid box (see Coords)."""
-    import jax.numpy as jnp
     s = jnp.clip(z[0], Coords.S_MIN, Coords.S_MAX)
     v = jnp.clip(z[1], Coords.V_MIN, Coords.V_MAX)
     return jnp.stack([z_ref / s, jnp.degrees(2.0 * jnp.arctan(jnp.exp(v)))])

@@ -9,9 +9,6 @@ from .scene import _max_blur_px
 from .uncertainty import _cluster_sums
 
 
-
-
-
 def _laplacian(img: np.ndarray) -> np.ndarray:
     """5-point Laplacian of (H, W, C) per channel, edges replicated."""
     p = np.pad(img, ((1, 1), (1, 1), (0, 0)), mode="edge")

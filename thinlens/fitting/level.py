@@ -6,8 +6,6 @@ from dataclasses import dataclass
 import numpy as np
 
 
-
-
 def gains(imgs, target, weight, xp=np):
     """Per-channel gain between renders and the target (the exposure nuisance), shape (C,).
 

@@ -3,26 +3,26 @@ from __future__ import annotations
 
 import functools
 
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+
+from .. import bridge
 from .config import SOLVERS
 from .coords import _to_lens
 from .level import gains
 from .uncertainty import _cap
 
 
-
-
-
 def _optimistix_solver(name, rtol, atol):
-    import optimistix as optx
     if name == "levenberg-marquardt":
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     if name == "gauss-newton":
         # A truncated-SVD least-squares solve: no step along directions the image does not
         # determine (a single plane, a near-pinhole), where plain Gauss-Newton jumps off.
-        import lineax as lx
         return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lx.SVD(rcond=1e-3))
     if name == "newton":  # root finding, for the estimating equation of the unbiased refinement
-        import lineax as lx
         # rcond 1e-8, not 1e-3: with focus far behind every object only focus_dist * tan(angle/2) is well
         # determined, and the other direction's eigenvalue fell under 1e-3 of the first -- the solve took
         # no step along it and the stage "converged" 10% off, 4.9 stderr. Steps are capped (max_move).
@@ -36,7 +36,6 @@ def _optimistix_solver(name, rtol, atol):
 
 
 def _gain_jnp(imgs, target, weight, fit_gain):
-    import jax.numpy as jnp
     return jnp.where(fit_gain, gains(imgs, target, weight, jnp), 1.0)
 
 
@@ -44,8 +43,6 @@ def _gain_jnp(imgs, target, weight, fit_gain):
 def _residual_single(z, args):
     """Least squares on one render, g I(z) - T (g: :func:`gains`, differentiated through); its derivative
     from the Jacobian seed in ctl."""
-    import jax.numpy as jnp
-    from .. import bridge
     ctl, z_ref, target, weight, k, fit_gain = args
     img = bridge.image(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64)
     return (_gain_jnp(img, target, weight, fit_gain) * img - target) * weight * k, None
@@ -76,9 +73,6 @@ def _estimating():
     standard errors by 0.02-1.9% on the examples, ``scripts/experiments/target_mismatch.py``), so
     Newton's convergence and the covariance barely notice.
     """
-    import jax
-    import jax.numpy as jnp
-    from .. import bridge
 
     def parts(z, args):
         ctl, z_ref, target, weight, k, fit_gain = args
@@ -115,8 +109,6 @@ def _estimating():
 
 def _loss_corrected(z, args):
     """mean((I_a - T)(I_b - T)): expectation |E I - T|^2, no variance term."""
-    import jax.numpy as jnp
-    from .. import bridge
     ctl, z_ref, target, weight, k, fit_gain = args
     imgs = bridge.image_pair(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64)
     r = (_gain_jnp(imgs, target, weight, fit_gain) * imgs - target[None]) * weight[None]
@@ -126,8 +118,6 @@ def _loss_corrected(z, args):
 
 def _loss_plain(z, args):
     """mean((I - T)^2) of one render (biased towards less blur at low spp; for comparison)."""
-    import jax.numpy as jnp
-    from .. import bridge
     ctl, z_ref, target, weight, k, fit_gain = args
     img = bridge.image(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64)
     r = (_gain_jnp(img, target, weight, fit_gain) * img - target) * weight

@@ -6,7 +6,10 @@ import math
 import time
 
 import numpy as np
+from tqdm import tqdm
 
+from .. import bridge
+from ..camera import get_lens, set_lens, with_target_filter
 from .checks import _Problem
 from .config import FitConfig
 from .coords import Coords
@@ -15,9 +18,8 @@ from .level import Level
 from .result import FitResult
 from .run import _Run
 from .scene import _max_blur_px, choose_integrator, scene_depths
-from .stages import (_Stages, _corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _starts,
+from .stages import (_corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _Stages, _starts,
                      _status, _uncertainty, warm_up)
-
 
 
 def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, solver="levenberg-marquardt", mask=None,
@@ -28,7 +30,7 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     ``scene``: a scene from :func:`thinlens.load_scene` (geometry, materials,
     lights, pose and fov known); ``target``: linear (H, W, C) image of the
     film's size; ``init``: (focus_dist, defocus_angle) or None for the global
-    search (:mod:`thinlens.search`); ``spp``: samples per pixel of each of the
+    search (:mod:`thinlens.fitting.search`); ``spp``: samples per pixel of each of the
     final stage's two renders (default: the scene's sampler, at least 64);
     ``precision``: the relative stderr wanted on both parameters (default
     ``config.precision``, 0.5%): the final stage raises its spp up to
@@ -53,10 +55,8 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     :class:`thinlens.render.RenderError` (one line naming the call and lens)
     when the renderer fails.
     """
-    from ..camera import get_lens
     config = config or FitConfig()
     if target_filter is not None:
-        from ..filters import with_target_filter
         scene = with_target_filter(scene, target_filter)
     if precision is not None:
         config = dataclasses.replace(config, precision=precision)
@@ -64,7 +64,6 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
                       config=config)
     f0, a0 = get_lens(p.scene)
     run = _Run(progress, jackknife=config.jackknife)
-    from tqdm import tqdm
     run.bar = tqdm(desc="fit", unit="it", disable=not progress, leave=False)
     try:
         integrator, integrator_note = choose_integrator(p.scene)
@@ -75,24 +74,25 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
         coords = Coords(z_ref=math.sqrt(z_lo * z_hi))
         full = Level(p.scene, p.target, p.weight, 1, p.fit_gain)
         warm = warm_up(full, coords, rtol, atol) if solver in ("levenberg-marquardt", "gauss-newton") and unbiased else None
-        starts = _starts(p, full, coords, (z_lo, z_hi), integrator, seed, run)
+        renderer = bridge.Renderer(p.scene, integrator=integrator, edges=edges)
+        starts = _starts(p, full, coords, (z_lo, z_hi), renderer, seed, run)
         if warm is not None:
             warm.join()
         stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, seed=seed, solver=solver,
                          unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config,
-                         scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, integrator, edges))
-        z = _refine_starts(full, starts, stages, p, seed, run, coords, integrator)
+                         scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
+        z = _refine_starts(full, starts, stages, p, seed, run, coords, renderer)
         z, ok, msg, spp_used = _final(full, z, stages, p, run)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
         final_pair = run.pair_loss(full) if ok else None
-        unc = _uncertainty(full, lens, stages, ok, p, spp_used, seed, run, integrator, edges)
+        unc = _uncertainty(full, lens, stages, ok, p, spp_used, seed, run, renderer)
         se = unc["se"]
         _identifiability(p.scene, lens, se, unc["cov"], unc["gram"], depths, p.warnings)
         if not unc["paired"]:
             p.warnings.append("uncertainty: from fresh Jacobians at the estimate (the final stage did not converge)")
-        corner = _corner_gap(full, lens, p, spp_used, seed, run, integrator) if ok else math.nan
+        corner = _corner_gap(full, lens, p, spp_used, seed, run, renderer) if ok else math.nan
         status = _status(ok, lens, se, _max_blur_px(p.scene, lens, depths), corner, config, p.warnings)
         precision_met = _precision_met(lens, se, config.precision)
         if status == "converged" and not precision_met and config.precision:
@@ -100,14 +100,12 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
                               f"miss the goal of {100 * config.precision:.2g}% at {spp_used} spp (max_spp "
                               f"{p.max_spp}); raise max_spp or lower the goal")
     except Exception as e:
-        from .. import bridge
         err = bridge.take_error()
         if err is not None:
             raise err from e
         raise
     finally:
         run.bar.close()
-        from ..camera import set_lens
         set_lens(p.scene, focus_dist=f0, defocus_angle=a0)
     return FitResult(focus_dist=lens[0], defocus_angle=lens[1], focus_dist_stderr=float(se[0]),
                      defocus_angle_stderr=float(se[1]), status=status, message=f"{msg}; rendered with {integrator_note}",

@@ -9,24 +9,21 @@ from .run import _seeds
 from .uncertainty import _cluster_sums
 
 
-
-def _corrected_loss(level, spp, seeds, lens, integrator):
+def _corrected_loss(level, spp, seeds, lens, renderer):
     """mean((I_a - T)(I_b - T)) at half spp each, and its per-pixel terms (for a standard error)."""
-    from ..render import render
     f, a = lens
-    ra, rb = level.residual([render(level.scene, focus_dist=f, defocus_angle=a, spp=max(1, spp // 2), seed=sd,
-                                    integrator=integrator) for sd in seeds])
+    ra, rb = level.residual([renderer.render(f, a, sd, max(1, spp // 2)) for sd in seeds])
     terms = (ra * rb).sum(axis=-1)
     return float(terms.sum() / level.n_used), terms
 
 
 
-def _rank(level, zs, spp, seed, k, coords, integrator, run):
+def _rank(level, zs, spp, seed, k, coords, renderer, run):
     """Candidates sorted by the noise-corrected loss (common seeds): [(loss, z, per-pixel terms)]."""
     seeds = (_seeds(seed, 2 * k), _seeds(seed, 2 * k + 1))
     out = []
     for z in zs:
-        loss, terms = _corrected_loss(level, spp, seeds, coords.to_lens_np(z), integrator)
+        loss, terms = _corrected_loss(level, spp, seeds, coords.to_lens_np(z), renderer)
         run.renders += 2
         out.append((loss, z, terms))
     out.sort(key=lambda r: r[0])

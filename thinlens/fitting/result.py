@@ -4,10 +4,9 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
-
-
 
 SOLVERS = ("levenberg-marquardt", "gauss-newton", "bfgs", "nelder-mead")
 PARAMS = ("focus_dist", "defocus_angle")
@@ -77,7 +76,6 @@ class FitResult:
         """Write the result's fields as JSON, atomically."""
         import os
         import tempfile
-        from pathlib import Path
         path = Path(path)
         fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent or ".")
         with os.fdopen(fd, "w") as fh:

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import time
 
+import mitsuba as mi
 import numpy as np
 
 from .level import Level
 from .uncertainty import _covariance_of_pair, _noise_covariance, _pair_arrays, pair_variance
-
 
 
 class _Run:
@@ -111,5 +111,4 @@ class _Run:
 
 
 def _seeds(seed: int, k: int) -> int:
-    import mitsuba as mi
     return int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, k)[0])

@@ -3,16 +3,16 @@ from __future__ import annotations
 
 import math
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
-
+from ..bridge import Renderer
+from ..camera import camera_dict, film_size, get_lens, printed, sensor_of, with_sensor
 
 
 def scene_depths(scene, n: int = 48) -> np.ndarray:
     """Camera-axis depths of the surfaces seen by pinhole rays through an n x n grid (misses dropped)."""
-    import drjit as dr
-    import mitsuba as mi
-    from ..camera import sensor_of
     s = sensor_of(scene)
     u = (np.arange(n) + 0.5) / n
     x, y = np.meshgrid(u, u)
@@ -37,9 +37,6 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
     samples when every emitter is a delta light (a BSDF sample can never hit
     one, so those samples only cost time).
     """
-    import mitsuba as mi
-    from ..render import render
-    from ..camera import camera_dict, get_lens, printed, with_sensor
     integ = scene.integrator()
     name = integ.class_name()
     if name != "DirectIntegrator":
@@ -56,8 +53,9 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
     small = with_sensor(scene, camera_dict(scene, defocus_angle=max(get_lens(scene)[1], 1.0),
                                            film={"type": "hdrfilm", "width": size, "height": size},
                                            sampler={"type": "independent", "sample_count": spp}))
-    ref = render(small, seed=11)
-    alt = render(small, seed=11, integrator=cheap)
+    lens = get_lens(small)
+    ref = Renderer(small).render(*lens, 11, 0)
+    alt = Renderer(small, integrator=cheap).render(*lens, 11, 0)
     if np.abs(ref - alt).max() <= 1e-5 * max(1.0, float(np.abs(ref).max())):
         return cheap, "direct with bsdf_samples=0 (all emitters are delta lights; same image checked by rendering)"
     return integ, f"{name} (the scene's own; the cheaper candidate rendered differently)"
@@ -65,7 +63,6 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
 
 
 def _max_blur_px(scene, lens, depths) -> float:
-    from ..camera import film_size, sensor_of
     f, a = lens
     s = sensor_of(scene)
     h, w = film_size(scene)

@@ -30,7 +30,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
+
+from ..camera import film_size, sensor_of
+from .level import gains
+from .run import _seeds
+from .uncertainty import pair_variance
 
 
 @dataclass(frozen=True)
@@ -79,9 +86,6 @@ class SearchConfig:
 
 def _cell_depths(scene, centres) -> np.ndarray:
     """Camera-axis depth of the surface a pinhole ray sees through each (x, y) pixel position (inf: a miss)."""
-    import drjit as dr
-    import mitsuba as mi
-    from ..camera import film_size, sensor_of
     s = sensor_of(scene)
     h, w = film_size(scene)
     c = np.asarray(centres, dtype=np.float64)
@@ -143,13 +147,13 @@ class Windows:
     target: np.ndarray       # (n_win * side, side, C): the windows stacked as one image
     weight: np.ndarray       # (n_win * side, side, 1)
     fit_gain: bool
-    integrator: object
+    renderer: object         # a thinlens.bridge.Renderer of the scene
 
     @classmethod
-    def of(cls, scene, target, weight, integrator, fit_gain, config: SearchConfig):
+    def of(cls, scene, target, weight, renderer, fit_gain, config: SearchConfig):
         origins, side = choose_windows(scene, target, weight, config)
         cut = lambda a: np.concatenate([a[y:y + side, x:x + side] for x, y in origins])  # noqa: E731
-        return cls(scene, origins, side, cut(target), cut(weight), fit_gain, integrator)
+        return cls(scene, origins, side, cut(target), cut(weight), fit_gain, renderer)
 
     @property
     def n_used(self) -> float:
@@ -157,14 +161,11 @@ class Windows:
 
     def render(self, lenses, spp, seed) -> np.ndarray:
         """The windows at each lens: (n_lenses, n_win * side, side, C)."""
-        from ..render import render_windows
-        imgs = render_windows(self.scene, lenses, self.origins, (self.side, self.side), spp=spp, seed=seed,
-                              integrator=self.integrator)
+        imgs = self.renderer.windows(lenses, self.origins, (self.side, self.side), seed, spp)
         return imgs.reshape(len(lenses), -1, self.side, imgs.shape[-1]).astype(np.float64)
 
     def residuals(self, pair) -> np.ndarray:
         """g I - T, masked, of a pair (2, ...) of renders at one lens, g the pair's exposure gain."""
-        from .level import gains
         g = gains(pair, self.target, self.weight) if self.fit_gain else 1.0
         return (g * pair - self.target[None]) * self.weight[None]
 
@@ -195,7 +196,6 @@ class Scores:
         Common random numbers make the two lenses' terms alike, and the
         difference's noise small, where they render alike.
         """
-        from .uncertainty import pair_variance
         (xa, xb), (ya, yb) = self.r[i], self.r[j]
         var = pair_variance(xa, xb, ya, yb)
         diff = float(np.sum(xa * xb) - np.sum(ya * yb))
@@ -247,7 +247,6 @@ def _race(windows, zs, shape, coords, config, seed_base, run, result, stage) -> 
 
     Returns (losses, in): each point's latest loss and whether noise cannot rule it out.
     """
-    from .run import _seeds
     zs = np.asarray(zs, dtype=np.float64)
     live = np.arange(len(zs))
     losses = np.full(len(zs), np.inf)
@@ -278,7 +277,6 @@ def _zoom(windows, zs, h, coords, config, seed_base, run, result, stage):
     """For each start in ``zs``, the best of a local grid of ``zoom_points``^2 points within +-h of it, all
     scored in one launch per seed (one round of samples: the refinement, not this, finds the root within
     the noise). Returns the new starts and the best loss."""
-    from .run import _seeds
     offs = np.linspace(-1, 1, config.zoom_points)
     local = np.array([(a * h[0], b * h[1]) for a in offs for b in offs])
     groups = [np.asarray(z) + local for z in zs]
@@ -327,11 +325,10 @@ def _starts(zs, losses, inside, n_s, n_v, most):
     return [zs[c] for c in chosen]
 
 
-def global_search(scene, target, weight, coords, depth_range, pixel_tan, *, integrator, fit_gain, seed, run,
+def global_search(scene, target, weight, coords, depth_range, pixel_tan, *, renderer, fit_gain, seed, run,
                   config: SearchConfig = SearchConfig()) -> SearchResult:
     """Starts for the refinement from a grid, racing and zoom over windows of the target (see the module)."""
-    from .run import _seeds
-    windows = Windows.of(scene, target, weight, integrator, fit_gain, config)
+    windows = Windows.of(scene, target, weight, renderer, fit_gain, config)
     s, v = grid(coords, depth_range, pixel_tan, config)
     zs = np.array([(a, b) for a in s for b in v])
     result = SearchResult([], windows, math.inf, config.spp)

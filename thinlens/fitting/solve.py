@@ -3,18 +3,21 @@ from __future__ import annotations
 
 import functools
 
+import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
+from .config import FitConfig
 from .coords import Coords
 from .objectives import _optimistix_solver
 from .run import _Run
 
 
-
 @functools.cache
 def _jitted_step():
     """One optimistix step and its termination test, compiled once per (solver, objective, shapes)."""
-    import equinox as eqx
 
     @eqx.filter_jit
     def step(solver, fn, y, args, state):
@@ -37,7 +40,6 @@ def _reuse_static(state, key):
     and recompile it; the structure is the same for the same solver, objective
     and shapes, and reusing the first one's lets every stage share one compiled step.
     """
-    import equinox as eqx
     dynamic, static = eqx.partition(state, eqx.is_array)
     static = _INIT_STATIC.setdefault(key, static)
     return eqx.combine(dynamic, static)
@@ -60,9 +62,6 @@ def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, 
     from the best: the stage ends when the whole simplex lies within the
     step the test allows (or by optimistix's own test of its vertices and values).
     """
-    import jax
-    import jax.numpy as jnp
-    import optimistix as optx
     solver = _optimistix_solver(name, rtol, atol)
     step = _jitted_step()
     y = jnp.asarray(z0, dtype=jnp.float64)
@@ -72,7 +71,6 @@ def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, 
                           (name, rtol, atol, fn, jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), args)))
     if name == "levenberg-marquardt":
         import equinox as eqx
-        from .config import FitConfig
         lm_step0 = FitConfig().lm_step0 if lm_step0 is None else lm_step0
         state = eqx.tree_at(lambda s: s.search_state.step_size, state,
                             jnp.asarray(lm_step0, dtype=state.search_state.step_size.dtype))

@@ -4,8 +4,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import jax.numpy as jnp
 import numpy as np
 
+from ..bridge import NullRenderer, Renderer
+from ..camera import film_size, sensor_of
 from .checks import _Problem
 from .config import FitConfig
 from .coords import Coords
@@ -15,10 +18,10 @@ from .objectives import _estimating, _loss_corrected, _loss_plain, _residual_sin
 from .ranking import _rank, _rank_gap
 from .result import PARAMS
 from .run import _Run, _seeds
+from .search import global_search
 from .solve import _moved_less_than, _solve
 from .stopping import _within_noise
 from .uncertainty import covariance, pair_variance
-
 
 
 def warm_up(level, coords, rtol, atol):
@@ -33,8 +36,6 @@ def warm_up(level, coords, rtol, atol):
     import threading
 
     def work():
-        import jax.numpy as jnp
-        from ..bridge import NullRenderer
         r = NullRenderer(level.scene)
         args = (jnp.asarray(r.ctl(0, 1, 1)), jnp.asarray(coords.z_ref), jnp.asarray(level.target),
                 jnp.asarray(level.weight), jnp.asarray(1.0), jnp.asarray(level.fit_gain))
@@ -48,17 +49,14 @@ def warm_up(level, coords, rtol, atol):
     return t
 
 
-def _scale(level, z, coords, spp, seed, run, integrator, edges):
+def _scale(level, z, coords, spp, seed, run, renderer):
     """The residual's Gauss-Newton scale c = |J_z|_F / sqrt(2) (normalised per pixel) at ``z``.
 
     Residuals are divided by c (and losses by c^2) so that solver damping and
     tolerances are scale-free; one Jacobian at the coarse level, shared by all stages.
     """
-    from ..render import jacobian
     f, a = coords.to_lens_np(z)
-    kw = {} if edges is True else {"edges": edges}
-    _, jac = jacobian(level.scene, focus_dist=f, defocus_angle=a, spp=spp, seed=_seeds(seed, 1),
-                      integrator=integrator, **kw)
+    _, jac = renderer.jacobian(f, a, _seeds(seed, 1), spp)
     run.renders += 1
     Jz = np.einsum("hwck,kl->hwcl", jac.astype(np.float64) * level.weight[..., None], coords.dlens_dz(z))
     c = math.sqrt(float(np.sum(Jz * Jz)) / level.n_used / 2.0)
@@ -93,12 +91,10 @@ class _Stages:
         return self.least_squares and self.unbiased
 
     def _args(self, level, ctl, k):
-        import jax.numpy as jnp
         return (jnp.asarray(ctl), jnp.asarray(self.coords.z_ref), jnp.asarray(level.target),
                 jnp.asarray(level.weight), jnp.asarray(k), jnp.asarray(level.fit_gain))
 
     def _renderer(self, level):
-        from ..bridge import Renderer
         return Renderer(level.scene, integrator=self.integrator, edges=self.edges, counter=self.run.counter(level))
 
     def local(self, level, z, spp, k, name, *, rtol=None, settled=None, solver=None, max_steps=None):
@@ -164,21 +160,19 @@ class _Stages:
 
 
 
-def _starts(p: _Problem, full: Level, coords, depth_range, integrator, seed, run) -> list:
+def _starts(p: _Problem, full: Level, coords, depth_range, renderer, seed, run) -> list:
     """Where the refinement starts: ``init``, or the global search's starts (best first)."""
     if p.init is not None:
         return [coords.to_internal(*p.init)]
-    from ..camera import film_size, sensor_of
-    from .search import global_search
     x_fov = float(np.asarray(sensor_of(p.scene).x_fov).ravel()[0])
     pixel_tan = 2 * math.tan(math.radians(x_fov) / 2) / film_size(p.scene)[1]
-    found = global_search(p.scene, p.target, p.weight, coords, depth_range, pixel_tan, integrator=integrator,
+    found = global_search(p.scene, p.target, p.weight, coords, depth_range, pixel_tan, renderer=renderer,
                           fit_gain=p.fit_gain, seed=seed, run=run, config=p.config.search)
     return found.starts
 
 
 
-def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, integrator):
+def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, renderer):
     """The starts at full resolution and spp/4 with common seeds; the best by the corrected loss (its runner-up
     named in a warning when within noise)."""
     spp_b = max(8, p.spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
@@ -206,7 +200,7 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, integra
         ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)), key=lambda r: r[0])
         gap = _rank_gap(ranked, full)
     if gap < cfg.ambiguous:
-        ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, integrator, run)
+        ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, renderer, run)
         gap = _rank_gap(ranked, full)
     a0_, a1_ = coords.to_lens_np(ranked[0][1]), coords.to_lens_np(ranked[1][1])
     rel = abs(a0_[0] - a1_[0]) / a0_[0] + abs(a0_[1] - a1_[1]) / a0_[1]
@@ -260,21 +254,16 @@ def _final(full, z, stages, p: _Problem, run):
 
 
 
-def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, integrator, edges) -> dict:
+def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) -> dict:
     """Covariance of the estimate (the final pair's cluster jackknife; fresh Jacobians after a failed stage),
     its stderrs, J^T J, the exposure gain and the blur score."""
     cov, gram = (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None)
     paired = cov is not None
     gain = full.gain(run.last[2]) if paired else None
     if cov is None:
-        from ..render import jacobian, render
-        kw = dict(focus_dist=lens[0], defocus_angle=lens[1], spp=spp, integrator=integrator)
-        if edges is not True:
-            kw["edges"] = edges
-        _, jac = jacobian(p.scene, seed=_seeds(seed, 50), **kw)
-        _, jac2 = jacobian(p.scene, seed=_seeds(seed, 52), **kw)
-        img = render(p.scene, seed=_seeds(seed, 51), focus_dist=lens[0], defocus_angle=lens[1], spp=spp,
-                     integrator=integrator)
+        _, jac = renderer.jacobian(lens[0], lens[1], _seeds(seed, 50), spp)
+        _, jac2 = renderer.jacobian(lens[0], lens[1], _seeds(seed, 52), spp)
+        img = renderer.render(lens[0], lens[1], _seeds(seed, 51), spp)
         run.renders += 3
         gain = full.gain(img)
         jac, jac2 = (j.astype(np.float64) * gain[:, None] for j in (jac, jac2))
@@ -287,7 +276,7 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, integrator
 
 
 
-def _corner_gap(full, lens, p: _Problem, spp, seed, run, integrator) -> float:
+def _corner_gap(full, lens, p: _Problem, spp, seed, run, renderer) -> float:
     """How many standard errors the no-blur image's corrected loss lies above the estimate's.
 
     The no-blur corner is a stationary point of every loss (the image's
@@ -296,13 +285,11 @@ def _corner_gap(full, lens, p: _Problem, spp, seed, run, integrator) -> float:
     estimate's loss is the final pair's; the pinhole's, two renders at spp/4
     with fresh seeds (independent of the final pair: their variances add).
     """
-    from ..render import render
     est = run.pair_loss(full)
     if est is None:
         return math.nan
     spp = max(2, spp // 4)
-    pair = np.stack([render(p.scene, focus_dist=lens[0], defocus_angle=0.0, spp=spp, seed=_seeds(seed, 60 + i),
-                            integrator=integrator) for i in (0, 1)])
+    pair = np.stack([renderer.render(lens[0], 0.0, _seeds(seed, 60 + i), spp) for i in (0, 1)])
     run.renders += 2
     ra, rb = full.residual(pair)
     run.stage, run.iteration = "corner", 0

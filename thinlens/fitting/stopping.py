@@ -12,7 +12,6 @@ from .run import _Run
 from .solve import _dist
 
 
-
 def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
                   one_step=0.0, floor=None, ends=(), near=None, drop=None, max_rel=None):
     """A ``settled`` test for the paired Newton stages, from the Monte Carlo covariance of the last evaluation.

@@ -3,8 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
-
 #: Pixel blocks for the cluster-robust covariance (pixel filters correlate neighbours).
 CLUSTER = 8
 
