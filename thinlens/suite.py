@@ -84,11 +84,19 @@ def garden(w=160, h=120, spp=64, fov=45.0):
 
 
 def cover(w=160, h=90, spp=64):
-    """Spheres on a huge sphere under an environment map, path traced (depth 4); fov 20 along y, a wide film."""
+    """The book's cover scene, smaller: spheres on a textured ground under an environment map, path traced
+    (depth 4); fov 20 along y, a wide film.
+
+    The book's ground is a sphere of radius 1000; a texture on it is stretched over the whole sphere
+    and shows no detail near the camera (that scene's only blur signal was then a few silhouettes, and
+    the fit rightly said ``undetermined``). Here the ground is a textured rectangle of 24 x 24 units.
+    """
+    import mitsuba as mi
     return {"type": "scene", "integrator": {"type": "path", "max_depth": 4},
             "sensor": _camera([13 * 0.6, 2 * 0.6, 3 * 0.6], [0, 0, 0], 20.0, w, h, spp, fov_axis="y"),
             "env": _sky_envmap(),
-            "world": {"type": "sphere", "center": [0, -1000, 0], "radius": 1000, "bsdf": _diffuse(_texture(3))},
+            "world": {"type": "rectangle", "bsdf": _diffuse(_texture(3)),
+                      "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(12)},
             "big": {"type": "sphere", "center": [0, 1, 0], "radius": 1.0, "bsdf": _diffuse([0.4, 0.2, 0.1])},
             "mirror": {"type": "sphere", "center": [4, 1, 0], "radius": 1.0,
                        "bsdf": {"type": "roughconductor", "alpha": 0.1}},
