@@ -70,7 +70,7 @@ def run_loop(scene, paths, size, spp, near, d: Path):
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu.append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
     wall = time.perf_counter() - t0
-    ok = sum(json.loads((d / f"loop{i}.json").read_text())["converged"] for i in range(len(paths))
+    ok = sum(json.loads((d / f"loop{i}.json").read_text())["status"] == "converged" for i in range(len(paths))
              if (d / f"loop{i}.json").exists())
     return dict(wall=wall, converged=ok, steady=wall / len(paths), cpu=statistics.median(cpu), rcs=rcs)
 
