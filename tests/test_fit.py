@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import thinlens as tl
-from thinlens.scenes import example_path
 from thinlens.camera import builtin_twin
+from thinlens.scenes import example_path
 
 
 def builtin_target(scene, focus_dist, defocus_angle, spp=2048, seed=4242):
@@ -158,21 +158,21 @@ def test_blind_fit_on_occlusion_scenes(name, truth):
 
 
 def test_a_candidate_that_cannot_reach_the_best_loss_is_dropped():
-    """_hopeless: the loss its Newton model predicts must exceed the best by noise and by ratio."""
-    from thinlens.fitting.stopping import _hopeless
+    """hopeless: the loss its Newton model predicts must exceed the best by noise and by ratio."""
+    from thinlens.fitting.stopping import hopeless
     best = (1.0e-4, 1e-12, 0.0)  # (loss, Monte Carlo variance, decrement)
     # far worse even after the predicted reduction: dropped
     drop = (tl.FitConfig().drop_ratio, tl.FitConfig().drop_se)
-    assert _hopeless((9e-4, 1e-12, 5e-4), best, *drop)
+    assert hopeless((9e-4, 1e-12, 5e-4), best, *drop)
     # worse now, but its model reaches the best loss: kept
-    assert not _hopeless((9e-4, 1e-12, 8.5e-4), best, *drop)
+    assert not hopeless((9e-4, 1e-12, 8.5e-4), best, *drop)
     # a twin a few percent worse, with tiny noise: kept by the ratio
-    assert not _hopeless((1.03e-4, 1e-14, 0.0), best, *drop)
+    assert not hopeless((1.03e-4, 1e-14, 0.0), best, *drop)
     # worse by the ratio but within noise: kept
-    assert not _hopeless((2e-4, 1e-8, 0.0), best, *drop)
+    assert not hopeless((2e-4, 1e-8, 0.0), best, *drop)
     # a perfect fit (loss ~ 0): the noise test decides
-    assert _hopeless((5e-5, 1e-14, 0.0), (-1e-7, 1e-14, 0.0), *drop)
-    assert not _hopeless(None, best, *drop) and not _hopeless((1.0, 0.0, 0.0), None, *drop)
+    assert hopeless((5e-5, 1e-14, 0.0), (-1e-7, 1e-14, 0.0), *drop)
+    assert not hopeless(None, best, *drop) and not hopeless((1.0, 0.0, 0.0), None, *drop)
 
 
 def test_nelder_mead_stage_ends_when_its_simplex_has_shrunk_not_when_its_best_vertex_rests():
@@ -184,9 +184,10 @@ def test_nelder_mead_stage_ends_when_its_simplex_has_shrunk_not_when_its_best_ve
     The stage now ends when the whole simplex is within the step the test allows.
     """
     import jax.numpy as jnp
+
     from thinlens.fitting import Coords
-    from thinlens.fitting.run import _Run
-    from thinlens.fitting.solve import _moved_less_than, _solve
+    from thinlens.fitting.run import Run
+    from thinlens.fitting.solve import moved_less_than, solve
     c = jnp.array([1.0, -3.0])
 
     def fn(z, args):  # a quantised quadratic, slightly tilted: near-plateaus, as the fixed-seed render has
@@ -195,15 +196,15 @@ def test_nelder_mead_stage_ends_when_its_simplex_has_shrunk_not_when_its_best_ve
         return jnp.floor(q * 2e4) / 2e4 + 1e-3 * q, None
 
     for z0 in ([1.01, -2.98], [0.99, -3.02], [1.02, -3.0]):
-        run = _Run(progress=False)
-        z, ok, msg = _solve("nelder-mead", fn, np.array(z0), None, max_steps=200, rtol=1e-4, atol=1e-7, run=run,
-                            stage="t", coords=Coords(z_ref=1.0), settled=_moved_less_than(1e-4))
+        run = Run(progress=False)
+        z, ok, msg = solve("nelder-mead", fn, np.array(z0), None, max_steps=200, rtol=1e-4, atol=1e-7, run=run,
+                            stage="t", coords=Coords(z_ref=1.0), settled=moved_less_than(1e-4))
         assert ok, msg
         assert np.max(np.abs(np.asarray(z) - np.asarray(c))) < 1e-3, (z0, z, msg)
 
 
 class _FixedCovariance:
-    """A stand-in for _Run in _within_noise: every evaluation has the same covariance."""
+    """A stand-in for Run in within_noise: every evaluation has the same covariance."""
 
     def __init__(self, se):
         self.cov = np.diag(np.asarray(se, dtype=float) ** 2)
@@ -217,10 +218,10 @@ class _FixedCovariance:
 
 def test_paired_stage_stops_on_a_two_cycle_at_the_mean_of_its_two_points():
     from thinlens.fitting import Coords
-    from thinlens.fitting.stopping import _within_noise
+    from thinlens.fitting.stopping import within_noise
     coords = Coords(z_ref=4.0)
     se = (0.01, 0.01)  # lens units: focus_dist, degrees
-    settled = _within_noise(_FixedCovariance(se), None, coords, frac=0.5)
+    settled = within_noise(_FixedCovariance(se), None, coords, frac=0.5)
     lens = lambda f, a: coords.to_internal(f, a)  # noqa: E731
     p, q = lens(4.0, 2.0), lens(4.03, 2.03)  # 3 standard errors apart
     path = [lens(3.9, 1.9), p, q, p + 1e-6]  # ... then back to p (within frac of two steps before)
@@ -228,16 +229,16 @@ def test_paired_stage_stops_on_a_two_cycle_at_the_mean_of_its_two_points():
     assert done == [False, False, True]
     assert np.allclose(settled.mean, 0.5 * (q + path[-1]))
     # a walk that keeps going is not a cycle
-    settled = _within_noise(_FixedCovariance(se), None, coords, frac=0.5)
+    settled = within_noise(_FixedCovariance(se), None, coords, frac=0.5)
     walk = [lens(4.0 + 0.03 * k, 2.0 + 0.03 * k) for k in range(4)]
     assert not any(settled(a, b) for a, b in zip(walk[:-1], walk[1:]))
 
 
 def test_final_stage_ends_at_its_first_step_within_one_step_standard_errors():
     from thinlens.fitting import Coords
-    from thinlens.fitting.stopping import _within_noise
+    from thinlens.fitting.stopping import within_noise
     coords = Coords(z_ref=4.0)
-    settled = _within_noise(_FixedCovariance((0.01, 0.01)), None, coords, frac=0.25, one_step=8.0)
+    settled = within_noise(_FixedCovariance((0.01, 0.01)), None, coords, frac=0.25, one_step=8.0)
     lens = lambda f, a: coords.to_internal(f, a)  # noqa: E731
     assert not settled(lens(4.0, 2.0), lens(4.2, 2.0))      # 20 standard errors: taken, tested again
     assert settled(lens(4.2, 2.0), lens(4.15, 2.02))        # 5 and 2: the one-step estimate
@@ -303,7 +304,7 @@ def test_blur_score_test_is_null_on_noise_and_flags_a_depth_independent_blur():
     variance 0.3 px^2 (one explicit heat step): z far below -BLUR_Z (measured -13.8), and the
     one-step estimate of the variance near 0.3 (measured 0.300).
     """
-    from thinlens.fitting.diagnostics import _laplacian, blur_misfit
+    from thinlens.fitting.diagnostics import blur_misfit, laplacian
     BLUR_Z = tl.FitConfig().blur_z
     h, w = 96, 128
     y, x = np.mgrid[0:h, 0:w] / 1.7  # detail at a few pixels, as the examples' textures
@@ -317,7 +318,7 @@ def test_blur_score_test_is_null_on_noise_and_flags_a_depth_independent_blur():
         zs.append(blur_misfit(J, J, Ia - T, Ib - T, Ia, Ib, weight)[0])
     assert max(map(abs, zs)) < 4, zs
     s_true = 0.3
-    blurred = base + 0.5 * s_true * _laplacian(base)
+    blurred = base + 0.5 * s_true * laplacian(base)
     rng = np.random.default_rng(11)
     Ia, Ib = (base + 0.02 * rng.standard_normal(base.shape) for _ in range(2))
     T = blurred + 0.02 * rng.standard_normal(base.shape)
@@ -345,7 +346,7 @@ def test_a_target_with_a_wider_pixel_filter_is_flagged():
 
 
 def test_noise_covariance_leaves_out_the_misfit_that_the_sandwich_carries():
-    from thinlens.fitting.uncertainty import _covariance_of_pair, _noise_covariance
+    from thinlens.fitting.uncertainty import covariance_of_pair, monte_carlo_covariance
     rng = np.random.default_rng(3)
     h, w = 64, 64
     J = rng.normal(size=(h, w, 3, 2))
@@ -358,7 +359,7 @@ def test_noise_covariance_leaves_out_the_misfit_that_the_sandwich_carries():
         rb = r_sys + noise * rng.normal(size=(h, w, 3))
         Ja = J + 0.01 * rng.normal(size=J.shape)
         Jb = J + 0.01 * rng.normal(size=J.shape)
-        covs.append((_covariance_of_pair(Ja, Jb, ra, rb)[0], _noise_covariance(Ja, Jb, ra, rb)))
+        covs.append((covariance_of_pair(Ja, Jb, ra, rb)[0], monte_carlo_covariance(Ja, Jb, ra, rb)))
     (sand0, noise0), (sand1, noise1) = covs
     # at the root the two agree; off it the sandwich grows by the misfit, the noise part barely.
     # Over seeds 0-7 of this set-up: noise0 / sand0 0.69-1.39, sand1 / sand0 5100-16300, and

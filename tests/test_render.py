@@ -149,6 +149,7 @@ def test_jacobian_through_the_path_integrator_matches_finite_differences(example
     loop once per tangent, 84 s alone on two cores whatever the size); h = 4e-3.
     """
     import mitsuba as mi
+
     from thinlens.camera import camera_dict, with_sensor
     (w, h_px, spp) = (48, 32, 32) if rfilter == "box" else (24, 16, 16)
     scene = example("tilted_plane", width=w, height=h_px)
@@ -196,11 +197,11 @@ def test_render_lenses_falls_back_where_a_mosaic_cannot_stand_for_the_film(examp
 
     (Equal up to the order of the filter's atomic splats, which float addition notices.)
     """
-    from thinlens.render import _mosaic_film, render_lenses
+    from thinlens.render import mosaic_film, render_lenses
     s = tl.load_scene(example_path("spheres"), width=W, height=H, spp=8)
     sensor_dict = tl.camera.camera_dict(s, film={"type": "hdrfilm", "width": W, "height": H})  # Gaussian filter
     g = tl.camera.with_sensor(s, sensor_dict)
-    assert _mosaic_film(tl.sensor_of(g).film()) is None
+    assert mosaic_film(tl.sensor_of(g).film()) is None
     tiles = render_lenses(g, LENSES[:2], spp=8, seed=3)
     for (f, a), tile in zip(LENSES[:2], tiles):
         assert np.abs(tile - tl.render(g, focus_dist=f, defocus_angle=a, spp=8, seed=3)).max() <= 1e-5

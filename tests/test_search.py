@@ -6,7 +6,7 @@ import pytest
 
 import thinlens as tl
 from thinlens import suite
-from thinlens.fitting.search import Scores, SearchConfig, _reach, choose_windows
+from thinlens.fitting.search import Scores, SearchConfig, choose_windows, grid_reach
 
 
 def test_windows_equal_the_same_pixels_of_full_renders(example):
@@ -59,9 +59,9 @@ def test_windows_cover_every_depth_band_and_the_most_structure(example):
 
 def test_racing_reach_counts_grid_steps_from_the_best():
     shape = (4, 5)
-    assert _reach([7], 7, shape) == 0
-    assert _reach([6, 7, 12], 7, shape) == 1
-    assert _reach([7, 19], 7, shape) == 2
+    assert grid_reach([7], 7, shape) == 0
+    assert grid_reach([6, 7, 12], 7, shape) == 1
+    assert grid_reach([7, 19], 7, shape) == 2
 
 
 def test_search_config_refuses_bad_values():

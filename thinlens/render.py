@@ -191,7 +191,7 @@ def _mosaic_layout(n: int) -> tuple[int, int]:
                key=lambda t: (t[0] * t[1] - n, abs(t[0] - t[1])))
 
 
-def _mosaic_film(film):
+def mosaic_film(film):
     """A film dict for a mosaic of ``film``'s images, or None where a mosaic cannot stand for it.
 
     A mosaic's tiles are the film's images only for an ``hdrfilm`` with a box pixel
@@ -208,7 +208,7 @@ def _mosaic_film(film):
 def _mosaic_ok(scene, integ) -> bool:
     """Whether a mosaic can stand for separate renders of this scene (see :func:`render_lenses`)."""
     s = sensor_of(scene)
-    return (_mosaic_film(s.film()) is not None and sampler_seed(s.sampler()) is not None
+    return (mosaic_film(s.film()) is not None and sampler_seed(s.sampler()) is not None
             and isinstance(integ, mi.SamplingIntegrator) and dr.is_jit_v(mi.Float))
 
 
@@ -221,7 +221,7 @@ def _mosaic_scene(scene, tile, tiles, spp, offsets):
     """The scene with a mosaic sensor of ``tiles`` tiles of ``tile`` px (and window ``offsets``), reused while the
     scene, its camera (pose, fov, clip planes, filter) and the layout stay the same."""
     s = sensor_of(scene)
-    film, base_seed = _mosaic_film(s.film()), sampler_seed(s.sampler())
+    film, base_seed = mosaic_film(s.film()), sampler_seed(s.sampler())
     (w, h), (nx, ny) = tile, tiles
     text = format_offsets(offsets) if offsets is not None else ""
     key = (id(scene), w, h, nx, ny, spp, text, s.pixel_filter.spec, s.aperture, str(film), base_seed,

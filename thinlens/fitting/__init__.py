@@ -26,7 +26,7 @@ The data's way through :func:`fit`:
    the rest the better by the noise-corrected loss is kept, with a warning
    when the runner-up is within noise), ending at its first step shorter
    than ``FitConfig.refine_step`` Monte Carlo standard errors
-   (:func:`_noise_covariance`).
+   (:func:`monte_carlo_covariance`).
 6. **Final stage** at the fit's spp with fresh seeds, ending at its first
    Newton step shorter than ``FitConfig.one_step`` standard errors (the
    point that step reaches is the result: the one-step estimator); then at

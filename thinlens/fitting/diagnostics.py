@@ -9,7 +9,7 @@ from .scene import _max_blur_px
 from .uncertainty import _cluster_sums
 
 
-def _laplacian(img: np.ndarray) -> np.ndarray:
+def laplacian(img: np.ndarray) -> np.ndarray:
     """5-point Laplacian of (H, W, C) per channel, edges replicated."""
     p = np.pad(img, ((1, 1), (1, 1), (0, 0)), mode="edge")
     return p[:-2, 1:-1] + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:] - 4.0 * img
@@ -31,7 +31,7 @@ def blur_misfit(Ja, Jb, ra, rb, Ia, Ib, weight):
     the one-step estimate of s: negative z, positive s: the target is blurrier
     than the renders by a blur the same at every depth; positive z: sharper.
     """
-    Da, Db = 0.5 * _laplacian(Ia) * weight, 0.5 * _laplacian(Ib) * weight
+    Da, Db = 0.5 * laplacian(Ia) * weight, 0.5 * laplacian(Ib) * weight
     ja, jb = Ja.reshape(-1, 2), Jb.reshape(-1, 2)  # matrix products: BLAS, not einsum's generic loop
     A = ja.T @ jb
     A = A + A.T

@@ -16,7 +16,7 @@ from .coords import Coords
 from .diagnostics import _identifiability
 from .level import Level
 from .result import FitResult
-from .run import _Run
+from .run import Run
 from .scene import _max_blur_px, choose_integrator, scene_depths
 from .stages import (_corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _Stages, _starts,
                      _status, _uncertainty, warm_up)
@@ -63,7 +63,7 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     p = _Problem.make(scene, target, init=init, spp=spp, max_spp=max_spp, solver=solver, mask=mask, exposure=exposure,
                       config=config)
     f0, a0 = get_lens(p.scene)
-    run = _Run(progress, jackknife=config.jackknife)
+    run = Run(progress, jackknife=config.jackknife)
     run.bar = tqdm(desc="fit", unit="it", disable=not progress, leave=False)
     try:
         integrator, integrator_note = choose_integrator(p.scene)

@@ -7,10 +7,10 @@ import mitsuba as mi
 import numpy as np
 
 from .level import Level
-from .uncertainty import _covariance_of_pair, _noise_covariance, _pair_arrays, pair_variance
+from .uncertainty import _pair_arrays, covariance_of_pair, monte_carlo_covariance, pair_variance
 
 
-class _Run:
+class Run:
     """Book-keeping shared by all stages: renderer calls, history, time, progress, the last evaluation."""
 
     def __init__(self, progress: bool, jackknife: bool = True):
@@ -56,7 +56,7 @@ class _Run:
         if arrays is None:
             return None
         step = np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
-        return _covariance_of_pair(*arrays, step=step, jackknife=self.jackknife)
+        return covariance_of_pair(*arrays, step=step, jackknife=self.jackknife)
 
     def pair_loss(self, level: Level):
         """The latest pair call's corrected loss, its Monte Carlo variance and Newton decrement (else None).
@@ -80,9 +80,9 @@ class _Run:
         return float(np.sum(ra * rb)) / n, var, decrement
 
     def noise_covariance(self, level: Level):
-        """:func:`_noise_covariance` of the latest call if it was a pair with Jacobians (else None)."""
+        """:func:`monte_carlo_covariance` of the latest call if it was a pair with Jacobians (else None)."""
         arrays = self._pair(level)
-        return None if arrays is None else _noise_covariance(*arrays)
+        return None if arrays is None else monte_carlo_covariance(*arrays)
 
     def pair_terms(self, level: Level):
         """Per-pixel terms (H, W) of the latest pair call's corrected loss: sum over channels of r_a r_b (else None)."""

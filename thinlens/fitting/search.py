@@ -260,14 +260,14 @@ def _race(windows, zs, shape, coords, config, seed_base, run, result, stage) -> 
         best = int(np.argmin(sc.loss))
         alive = live[[i == best or sc.gap(i, best) < config.z for i in range(len(live))]]
         result.spp = spp
-        if spp * 4 > config.max_spp or _reach(alive, live[best], shape) <= 1:
+        if spp * 4 > config.max_spp or grid_reach(alive, live[best], shape) <= 1:
             inside = np.zeros(len(zs), bool)
             inside[alive] = True
             return losses, inside
         live, spp, k = alive, spp * 4, k + 1
 
 
-def _reach(points, best, shape) -> int:
+def grid_reach(points, best, shape) -> int:
     """How many grid steps (the larger of rows and columns) the farthest of ``points`` lies from ``best``."""
     bi, bj = divmod(int(best), shape[1])
     return max((max(abs(i - bi), abs(j - bj)) for i, j in (divmod(int(p), shape[1]) for p in points)), default=0)

@@ -12,7 +12,7 @@ import optimistix as optx
 from .config import FitConfig
 from .coords import Coords
 from .objectives import _optimistix_solver
-from .run import _Run
+from .run import Run
 
 
 @functools.cache
@@ -46,7 +46,7 @@ def _reuse_static(state, key):
 
 
 
-def _solve(name, fn, z0, args, *, max_steps, rtol, atol, run: _Run, stage: str, coords: Coords, settled,
+def solve(name, fn, z0, args, *, max_steps, rtol, atol, run: Run, stage: str, coords: Coords, settled,
            max_move=None, lm_step0=None):
     """Manual optimistix stepping, one history entry per iteration. Returns (z, ok, message).
 
@@ -117,7 +117,7 @@ def _dist(a, b) -> float:
 
 
 
-def _moved_less_than(xtol, times=2):
+def moved_less_than(xtol, times=2):
     """A ``settled`` test: the iterate moved less than ``xtol`` (internal units) ``times`` steps in a row."""
     count = [0]
 

@@ -17,10 +17,10 @@ from .level import Level
 from .objectives import _estimating, _loss_corrected, _loss_plain, _residual_single
 from .ranking import _rank, _rank_gap
 from .result import PARAMS
-from .run import _Run, _seeds
+from .run import Run, _seeds
 from .search import global_search
-from .solve import _moved_less_than, _solve
-from .stopping import _within_noise
+from .solve import moved_less_than, solve
+from .stopping import within_noise
 from .uncertainty import covariance, pair_variance
 
 
@@ -30,7 +30,7 @@ def warm_up(level, coords, rtol, atol):
     JAX cannot keep a step with host callbacks in its persistent cache, so
     every process compiles it (several seconds; the first fit of a process
     cost twice a warm one). The step is compiled on a renderer of zeros: the
-    jit cache is keyed by shapes, not values, and :func:`_solve` reuses it.
+    jit cache is keyed by shapes, not values, and :func:`solve` reuses it.
     Errors are left to the real stage.
     """
     import threading
@@ -40,8 +40,8 @@ def warm_up(level, coords, rtol, atol):
         args = (jnp.asarray(r.ctl(0, 1, 1)), jnp.asarray(coords.z_ref), jnp.asarray(level.target),
                 jnp.asarray(level.weight), jnp.asarray(1.0), jnp.asarray(level.fit_gain))
         try:
-            _solve("newton", _estimating(), np.array([1.0, -3.0]), args, max_steps=1, rtol=rtol, atol=atol,
-                   run=_Run(False), stage="warm-up", coords=coords, settled=lambda a, b: True)
+            solve("newton", _estimating(), np.array([1.0, -3.0]), args, max_steps=1, rtol=rtol, atol=atol,
+                   run=Run(False), stage="warm-up", coords=coords, settled=lambda a, b: True)
         except Exception:
             pass
     t = threading.Thread(target=work, name="thinlens-warm-up", daemon=True)
@@ -68,7 +68,7 @@ def _scale(level, z, coords, spp, seed, run, renderer):
 class _Stages:
     """The solver runs of one fit: a local solve, and the unbiased refinement at full resolution."""
 
-    run: _Run
+    run: Run
     coords: Coords
     integrator: object
     edges: object
@@ -116,8 +116,8 @@ class _Stages:
                 fn, args = _loss_corrected, self._args(level, r.ctl(seeds[0], seeds[1], max(1, spp // 2)), 1 / n / c2)
             else:
                 fn, args = _loss_plain, self._args(level, r.ctl(seeds[0], seeds[0], spp), 1 / n / c2)
-        settled = settled or _moved_less_than(1e-4)
-        return _solve(solver, fn, z, args, max_steps=max_steps or self.max_steps, rtol=rtol or self.rtol, atol=self.atol,
+        settled = settled or moved_less_than(1e-4)
+        return solve(solver, fn, z, args, max_steps=max_steps or self.max_steps, rtol=rtol or self.rtol, atol=self.atol,
                       lm_step0=self.config.lm_step0,
                       run=self.run, stage=name, coords=self.coords, settled=settled)
 
@@ -138,10 +138,10 @@ class _Stages:
         r = self._renderer(level)
         args = self._args(level, r.ctl(seeds[0], seeds[1], each or max(1, spp // 2)), 1 / (level.n_used * self.scale ** 2))
         def newton(z0, stage, floor=None, ends=()):
-            settled = _within_noise(self.run, level, self.coords, frac, one_step=one_step, floor=floor, ends=ends,
+            settled = within_noise(self.run, level, self.coords, frac, one_step=one_step, floor=floor, ends=ends,
                                     near=self.config.same_root, drop=(self.config.drop_ratio, self.config.drop_se),
                                     max_rel=max_rel)
-            zr, ok, msg = _solve("newton", _estimating(), z0, args, max_steps=min(self.max_steps, 12), rtol=self.rtol,
+            zr, ok, msg = solve("newton", _estimating(), z0, args, max_steps=min(self.max_steps, 12), rtol=self.rtol,
                                  atol=self.atol, run=self.run, stage=stage, coords=self.coords,
                                  max_move=self.config.max_move, lm_step0=self.config.lm_step0, settled=settled)
             if settled.dropped:
@@ -216,7 +216,7 @@ def _final(full, z, stages, p: _Problem, run):
     """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met.
 
     Each round's stderrs split into the target's part, which more renders do
-    not shrink, and the renders' Monte Carlo part (:func:`_noise_covariance`),
+    not shrink, and the renders' Monte Carlo part (:func:`monte_carlo_covariance`),
     which falls as 1/spp: the next spp is the power-of-two multiple predicted
     to meet the goal, within ``max_spp``. Returns (z, ok, message, spp).
     """

@@ -8,15 +8,15 @@ import numpy as np
 from .config import FitConfig
 from .coords import Coords
 from .level import Level
-from .run import _Run
+from .run import Run
 from .solve import _dist
 
 
-def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
+def within_noise(run: Run, level: Level, coords: Coords, frac: float, xtol=1e-5, window=4, band=1.0,
                   one_step=0.0, floor=None, ends=(), near=None, drop=None, max_rel=None):
     """A ``settled`` test for the paired Newton stages, from the Monte Carlo covariance of the last evaluation.
 
-    The standard errors here are the noise's alone (:func:`_noise_covariance`):
+    The standard errors here are the noise's alone (:func:`monte_carlo_covariance`):
     far from the root the sandwich also carries the misfit's spread. Settled
     when the last step moved both parameters by less than ``frac`` of
     their standard errors; when the iterate comes back to within ``frac``
@@ -41,9 +41,9 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
     from where it lands.
 
     ``near``, ``drop``: FitConfig's ``same_root`` and (``drop_ratio``, ``drop_se``)
-    (None: its defaults). ``floor`` (:meth:`_Run.pair_loss`) of the best candidate so far, at the
+    (None: its defaults). ``floor`` (:meth:`Run.pair_loss`) of the best candidate so far, at the
     same seeds: after its first evaluation a candidate that cannot reach it
-    (:func:`_hopeless`) ends its stage, and one whose iterate comes within
+    (:func:`hopeless`) ends its stage, and one whose iterate comes within
     ``near`` (internal units) of an earlier candidate's root in ``ends`` is
     that candidate (one basin at full resolution, two ends at the coarse
     level); ``settled.dropped`` then says why.
@@ -58,7 +58,7 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
         a, b = np.array(coords.to_lens_np(y_prev)), np.array(coords.to_lens_np(y))
         seen.append(b)
         seen_z.append(np.asarray(y, dtype=np.float64))
-        if len(seen) == 1 and floor is not None and _hopeless(run.pair_loss(level), floor, *drop):
+        if len(seen) == 1 and floor is not None and hopeless(run.pair_loss(level), floor, *drop):
             settled.dropped = "its Newton model cannot reach the best loss so far"
             return True
         if any(_dist(y, e) < near for e in ends):
@@ -91,8 +91,8 @@ def _within_noise(run: _Run, level: Level, coords: Coords, frac: float, xtol=1e-
 
 
 
-def _hopeless(this, floor, ratio, n_se) -> bool:
-    """Whether a candidate's pair loss ``this`` (see _Run.pair_loss) cannot come down to ``floor``."""
+def hopeless(this, floor, ratio, n_se) -> bool:
+    """Whether a candidate's pair loss ``this`` (see Run.pair_loss) cannot come down to ``floor``."""
     if this is None or floor is None:
         return False
     loss, var, decrement = this

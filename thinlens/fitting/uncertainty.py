@@ -111,7 +111,7 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     contribution by what the others leave, and tends to the sandwich as the
     clusters grow many.
     """
-    return _covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight, gain=gain), step=step, jackknife=jackknife)
+    return covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight, gain=gain), step=step, jackknife=jackknife)
 
 
 
@@ -122,7 +122,7 @@ def _pair_halves(Ja, Jb, ra, rb):
 
 
 
-def _covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
+def covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
     """:func:`covariance_pair` from the arrays of :func:`_pair_arrays`."""
     gram, ba, ab = _pair_halves(Ja, Jb, ra, rb)
     g = _cluster_sums(ba + ab)
@@ -143,7 +143,7 @@ def _covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
 
 
 
-def _noise_covariance(Ja, Jb, ra, rb):
+def monte_carlo_covariance(Ja, Jb, ra, rb):
     """The Monte Carlo part of the paired estimate's covariance (for stopping tests), from :func:`_pair_arrays`.
 
     Per pixel cluster, h_c = sum (J_b^T r_a - J_a^T r_b): the systematic term J̄^T r̄,
