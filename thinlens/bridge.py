@@ -90,30 +90,32 @@ class Renderer:
     # exception inside one as its own runtime error with the traceback in the text; the renderer's
     # error is kept (take_error) so that the caller can raise it as one readable line.
 
-    def _call(self, kind, f, a, fn, **kw):
+    def _call(self, what, fn):
         new_scope()
         try:
-            return fn(self.scene, focus_dist=f, defocus_angle=a, **kw)
+            return fn()
         except Exception as e:
-            _ERRORS.append(RenderError(f"{kind} at lens (focus_dist={f:.6g}, defocus_angle={a:.6g}): "
-                                       f"{type(e).__name__}: {_first_line(e)}"))
+            _ERRORS.append(RenderError(f"{what}: {type(e).__name__}: {_first_line(e)}"))
             raise
         finally:
             new_scope()
 
     def render(self, f, a, seed, spp):
-        return self._call("render", f, a, render, spp=spp or None, seed=seed, integrator=self.integrator)
+        return self._call(f"render at lens {_lens(f, a)}",
+                          lambda: render(self.scene, focus_dist=f, defocus_angle=a, spp=spp or None, seed=seed,
+                                         integrator=self.integrator))
 
     def jacobian(self, f, a, seed, spp):
         kw = {} if self.edges is True else {"edges": self.edges}
-        return self._call("jacobian", f, a, jacobian, spp=spp or None, seed=seed, integrator=self.integrator, **kw)
+        return self._call(f"jacobian at lens {_lens(f, a)}",
+                          lambda: jacobian(self.scene, focus_dist=f, defocus_angle=a, spp=spp or None, seed=seed,
+                                           integrator=self.integrator, **kw))
 
     def windows(self, lenses, origins, size, seed, spp):
-        """:func:`thinlens.render.render_windows` of the scene at ``lenses``: (n_lenses, n_win * h, w, C)."""
-        f, a = lenses[0]
-        return self._call(f"windows at {len(lenses)} lenses, the first", f, a,
-                          lambda scene, focus_dist, defocus_angle, **kw: render_windows(scene, lenses, origins, size, **kw),
-                          spp=spp, seed=seed, integrator=self.integrator)
+        """:func:`thinlens.render.render_windows` of the scene: (n_lenses, n_windows, h, w, C)."""
+        return self._call(f"windows at {len(lenses)} lenses, the first {_lens(*lenses[0])}",
+                          lambda: render_windows(self.scene, lenses, origins, size, spp=spp, seed=seed,
+                                                 integrator=self.integrator))
 
     def notify(self, kind, f, a, imgs, jacs=None):
         if self.counter is not None:
@@ -128,6 +130,10 @@ class NullRenderer(Renderer):
 
     def jacobian(self, f, a, seed, spp):
         return np.zeros(self.shape, np.float32), np.zeros(self.shape + (2,), np.float32)
+
+
+def _lens(f, a) -> str:
+    return f"(focus_dist={f:.6g}, defocus_angle={a:.6g})"
 
 
 def _unpack(p, ctl):

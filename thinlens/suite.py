@@ -12,15 +12,20 @@ single-plane cases the image does not determine.
 from __future__ import annotations
 
 import math
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import mitsuba as mi
 import numpy as np
+
+from .benchmarks import builtin_target
+from .imageio import read_image
+from .render import load_scene
+from .scenes import smooth_noise_texture
 
 
 def _texture(seed: int, size: int = 128, scale: float = 1.0):
-    from .scenes import smooth_noise_texture
-    import mitsuba as mi
     t = smooth_noise_texture(size, seed).astype(np.float32)[..., :3]
     return {"type": "bitmap", "bitmap": mi.Bitmap(t * scale), "raw": True, "filter_type": "bilinear"}
 
@@ -30,7 +35,6 @@ def _diffuse(c):
 
 
 def _camera(origin, target, fov, w, h, spp, fov_axis="x"):
-    import mitsuba as mi
     return {"type": "perspective", "fov": fov, "fov_axis": fov_axis,
             "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target, up=[0, 1, 0]),
             "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
@@ -39,7 +43,6 @@ def _camera(origin, target, fov, w, h, spp, fov_axis="x"):
 
 def _sky_envmap(w: int = 64, h: int = 32):
     """A sky with a horizon gradient and a soft sun spot, as an ``envmap``."""
-    import mitsuba as mi
     v = (np.arange(h) + 0.5) / h
     u = (np.arange(w) + 0.5) / w
     sky = np.zeros((h, w, 3), np.float32)
@@ -71,7 +74,6 @@ def _torus_ply(path, R=0.6, r=0.25, n=48, m=24):
 
 def garden(w=160, h=120, spp=64, fov=45.0):
     """Three spheres (one textured) resting on a textured ground; path tracing under a sky and a sun."""
-    import mitsuba as mi
     return {"type": "scene", "integrator": {"type": "path", "max_depth": 3},
             "sensor": _camera([0, 1.2, -0.5], [0, 0.6, 5], fov, w, h, spp),
             "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5, 0.6, 0.8]}},
@@ -91,7 +93,6 @@ def cover(w=160, h=90, spp=64):
     and shows no detail near the camera (that scene's only blur signal was then a few silhouettes, and
     the fit rightly said ``undetermined``). Here the ground is a textured rectangle of 24 x 24 units.
     """
-    import mitsuba as mi
     return {"type": "scene", "integrator": {"type": "path", "max_depth": 4},
             "sensor": _camera([13 * 0.6, 2 * 0.6, 3 * 0.6], [0, 0, 0], 20.0, w, h, spp, fov_axis="y"),
             "env": _sky_envmap(),
@@ -106,7 +107,6 @@ def cover(w=160, h=90, spp=64):
 
 def interior(w=128, h=96, spp=64):
     """A Cornell-box-like room lit by an area light: a cube and a sphere, textured floor and back wall."""
-    import mitsuba as mi
     T = mi.ScalarTransform4f
     wall = lambda tf, c: {"type": "rectangle", "to_world": tf, "bsdf": _diffuse(c)}  # noqa: E731
     return {"type": "scene", "integrator": {"type": "path", "max_depth": 6},
@@ -127,8 +127,6 @@ def interior(w=128, h=96, spp=64):
 def shapes(w=160, h=120, spp=64, fov=40.0, ply_dir=None):
     """A cylinder, a smooth-shaded PLY torus, a cube and a textured sphere on a textured ground; direct
     lighting from a point light and a sky."""
-    import tempfile
-    import mitsuba as mi
     T = mi.ScalarTransform4f
     ply = _torus_ply(f"{ply_dir or tempfile.gettempdir()}/thinlens_suite_torus.ply")
     return {"type": "scene", "integrator": {"type": "direct"},
@@ -167,7 +165,6 @@ def wide(w=128, h=96, spp=64):
 
 def plane(w=96, h=72, spp=64):
     """A single fronto-parallel textured plane: only tan(angle/2)|1 - f/z| is determined."""
-    import mitsuba as mi
     return {"type": "scene", "integrator": {"type": "direct"},
             "sensor": _camera([0, 0, 0], [0, 0, 1], 40.0, w, h, spp),
             "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
@@ -216,35 +213,24 @@ def case(name: str) -> Case:
 
 
 def scene_and_target(c: Case, *, scale: int = 1, spp: int = 64, target_spp=None, seed: int = 1234):
-    """(scene with dr_thinlens, target from Mitsuba's thinlens at the truth, max blur in px) of a case.
+    """(scene with dr_thinlens, target, max blur in px) of a case: the target is Mitsuba's thinlens at the
+    truth, or the case's image from another renderer (its own size: ``scale`` must be 1).
 
     ``scale`` divides the film's size (quick tests).
     """
-    import mitsuba as mi
-    from .fitting.scene import _max_blur_px, scene_depths
-    from .render import load_scene
-    from .camera import builtin_twin
+    from .fitting.scene import _max_blur_px, scene_depths  # the fit's modules import JAX
     if c.target_file is not None:
-        return _file_case(c, scale, spp)
-    d = c.build()
-    film = d["sensor"]["film"]
-    film["width"], film["height"] = film["width"] // scale, film["height"] // scale
-    d["sensor"]["sampler"]["sample_count"] = spp
-    scene = load_scene(d, focus_dist=c.truth[0], defocus_angle=c.truth[1])
-    target = np.array(mi.render(builtin_twin(scene), spp=target_spp or c.target_spp, seed=seed), dtype=np.float32)
-    blur = _max_blur_px(scene, c.truth, scene_depths(scene))
-    return scene, target, blur
-
-
-def _file_case(c: Case, scale: int, spp: int):
-    """A case whose target is another renderer's image (its own size: ``scale`` must be 1)."""
-    from .fitting.scene import _max_blur_px, scene_depths
-    from .imageio import read_image
-    from .render import load_scene
-    if scale != 1:
-        raise ValueError(f"suite: case {c.name} has a fixed target image; scale must be 1, not {scale}")
-    scene = load_scene(c.build(), focus_dist=c.truth[0], defocus_angle=c.truth[1], spp=spp)
-    target = read_image(c.target_file).astype(np.float32)[..., :3]
+        if scale != 1:
+            raise ValueError(f"suite: case {c.name} has a fixed target image; scale must be 1, not {scale}")
+        scene = load_scene(c.build(), focus_dist=c.truth[0], defocus_angle=c.truth[1], spp=spp)
+        target = read_image(c.target_file).astype(np.float32)[..., :3]
+    else:
+        d = c.build()
+        film = d["sensor"]["film"]
+        film["width"], film["height"] = film["width"] // scale, film["height"] // scale
+        d["sensor"]["sampler"]["sample_count"] = spp
+        scene = load_scene(d, focus_dist=c.truth[0], defocus_angle=c.truth[1])
+        target = builtin_target(scene, spp=target_spp or c.target_spp, seed=seed)
     return scene, target, _max_blur_px(scene, c.truth, scene_depths(scene))
 
 

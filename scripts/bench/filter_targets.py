@@ -62,9 +62,14 @@ def main(argv=None):
         scene = tl.load_scene(example_path(name), width=args.width, height=args.height, spp=args.spp)
         tl.set_lens(scene, focus_dist=truth[0], defocus_angle=truth[1])
         plain = None
-        for rfilter, spec in ((FILTERS[0][0], None),) + FILTERS:
-            target = target_with(scene, rfilter, spec or "box", args.target_spp, seed=31337)
-            r = tl.fit(scene, target, target_filter=spec, progress=False)
+        # the box target once, fitted plain (no target_filter: the baseline) and with "box" given
+        fits = [(rfilter, s) for rfilter, spec in FILTERS for s in ((None, spec) if spec == "box" else (spec,))]
+        targets = {}
+        for rfilter, spec in fits:
+            key = spec or "box"
+            if key not in targets:
+                targets[key] = target_with(scene, rfilter, key, args.target_spp, seed=31337)
+            r = tl.fit(scene, targets[key], target_filter=spec, progress=False)
             rel = [r.focus_dist / truth[0] - 1, r.defocus_angle / truth[1] - 1]
             se = [r.focus_dist_stderr / r.focus_dist, r.defocus_angle_stderr / r.defocus_angle]
             plain = plain or se
