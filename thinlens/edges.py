@@ -739,7 +739,3 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
     return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
 
 
-
-
-
-

@@ -33,7 +33,6 @@ def _rgb_scene(scene, target):
     return with_sensor(scene, camera_dict(scene, film=d)), (t[..., :3] if t.ndim == 3 and t.shape[-1] == 4 else t)
 
 
-
 def _check_target(scene, target, mask, warnings):
     t = np.asarray(target, dtype=np.float64)
     if t.ndim == 2:
@@ -71,7 +70,6 @@ def _check_target(scene, target, mask, warnings):
     return t * weight, weight
 
 
-
 def _hot_pixels(t, weight, factor=10.0):
     """Pixels brighter than ``factor`` times both the median of their 8 neighbours and the 90th percentile.
 
@@ -91,7 +89,6 @@ def _hot_pixels(t, weight, factor=10.0):
     return valid & (lum > factor * ref) & (lum > 0)
 
 
-
 def _check_init(init):
     if init is None:
         return None
@@ -105,7 +102,6 @@ def _check_init(init):
         raise ValueError(f"init: defocus_angle must be > 0 to start a fit (got {a!r}); "
                          "a pinhole has no blur to fit")
     return f, a
-
 
 
 @dataclass

@@ -14,7 +14,6 @@ SOLVERS = ("levenberg-marquardt", "gauss-newton", "bfgs", "nelder-mead")
 EXPOSURES = ("fit", "fixed")
 
 
-
 @dataclass(frozen=True)
 class FitConfig:
     """Settings of :func:`fit` that trade cost, precision and robustness; pass one to change them.

@@ -15,7 +15,6 @@ def laplacian(img: np.ndarray) -> np.ndarray:
     return p[:-2, 1:-1] + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:] - 4.0 * img
 
 
-
 def blur_misfit(Ja, Jb, ra, rb, Ia, Ib, weight):
     """Score test for a blur the lens does not explain (another pixel filter, a soft photo): (z, sigma2_px).
 
@@ -47,7 +46,6 @@ def blur_misfit(Ja, Jb, ra, rb, Ia, Ib, weight):
     return z, (-score / info if info > 0 else math.nan)
 
 
-
 def _blur_warning(run, level, gain, warnings, limit):
     """:func:`blur_misfit` of the last pair evaluation, with a warning beyond ``limit`` standard errors. Returns z."""
     imgs = np.asarray(run.last[2], dtype=np.float64) * gain
@@ -62,7 +60,6 @@ def _blur_warning(run, level, gain, warnings, limit):
     warnings.append(f"blur: the target is {which} (score test {abs(z):.0f} standard errors); focus_dist and "
                     "defocus_angle take it for defocus and are biased: give the scene's film the target's rfilter")
     return z
-
 
 
 def _identifiability(scene, lens, se, cov, gram, depths, warnings):

@@ -28,7 +28,6 @@ def gains(imgs, target, weight, xp=np):
     return xp.where(ok & (num > 0), num / xp.where(ok, den, 1.0), 1.0)
 
 
-
 @dataclass
 class Level:
     scene: object

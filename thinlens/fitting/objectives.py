@@ -34,10 +34,8 @@ def _optimistix_solver(name, rtol, atol):
     raise ValueError(f"solver: unknown value {name!r}; expected one of {', '.join(SOLVERS)}")
 
 
-
 def _gain_jnp(imgs, target, weight, fit_gain):
     return jnp.where(fit_gain, gains(imgs, target, weight, jnp), 1.0)
-
 
 
 def _residual_single(z, args):
@@ -46,7 +44,6 @@ def _residual_single(z, args):
     ctl, z_ref, target, weight, k, fit_gain = args
     img = bridge.image(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64)
     return (_gain_jnp(img, target, weight, fit_gain) * img - target) * weight * k, None
-
 
 
 @functools.cache
@@ -106,14 +103,12 @@ def _estimating():
     return fn
 
 
-
 def _loss_corrected(z, args):
     """mean((I_a - T)(I_b - T)): expectation |E I - T|^2, no variance term."""
     ctl, z_ref, target, weight, k, fit_gain = args
     imgs = bridge.image_pair(_to_lens(z, z_ref), ctl, target.shape).astype(jnp.float64)
     r = (_gain_jnp(imgs, target, weight, fit_gain) * imgs - target[None]) * weight[None]
     return jnp.sum(r[0] * r[1]) * k, None
-
 
 
 def _loss_plain(z, args):

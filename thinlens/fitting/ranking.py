@@ -17,7 +17,6 @@ def _corrected_loss(level, spp, seeds, lens, renderer):
     return float(terms.sum() / level.n_used), terms
 
 
-
 def _rank(level, zs, spp, seed, k, coords, renderer, run):
     """Candidates sorted by the noise-corrected loss (common seeds): [(loss, z, per-pixel terms)]."""
     seeds = (_seeds(seed, 2 * k), _seeds(seed, 2 * k + 1))
@@ -28,9 +27,6 @@ def _rank(level, zs, spp, seed, k, coords, renderer, run):
         out.append((loss, z, terms))
     out.sort(key=lambda r: r[0])
     return out
-
-
-
 
 
 def _rank_gap(ranked, level) -> float:

@@ -12,9 +12,7 @@ SOLVERS = ("levenberg-marquardt", "gauss-newton", "bfgs", "nelder-mead")
 PARAMS = ("focus_dist", "defocus_angle")
 
 
-
 STATUSES = ("converged", "undetermined", "failed")
-
 
 
 @dataclass
@@ -89,7 +87,6 @@ class FitResult:
                  f"renders: {self.renders}, wall time: {self.wall_time_s:.1f} s, final spp: {self.spp}"]
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
-
 
 
 def _json_default(x):

@@ -109,6 +109,5 @@ class Run:
             self.bar.update(1)
 
 
-
 def _seeds(seed: int, k: int) -> int:
     return int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, k)[0])

@@ -27,7 +27,6 @@ def scene_depths(scene, n: int = 48) -> np.ndarray:
     return z[valid & np.isfinite(z)]
 
 
-
 def choose_integrator(scene, *, spp: int = 4, size: int = 24):
     """The cheapest integrator that renders this scene's image exactly as its own; and why.
 
@@ -59,7 +58,6 @@ def choose_integrator(scene, *, spp: int = 4, size: int = 24):
     if np.abs(ref - alt).max() <= 1e-5 * max(1.0, float(np.abs(ref).max())):
         return cheap, "direct with bsdf_samples=0 (all emitters are delta lights; same image checked by rendering)"
     return integ, f"{name} (the scene's own; the cheaper candidate rendered differently)"
-
 
 
 def _max_blur_px(scene, lens, depths) -> float:

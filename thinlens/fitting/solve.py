@@ -27,9 +27,7 @@ def _jitted_step():
     return step
 
 
-
 _INIT_STATIC: dict = {}
-
 
 
 def _reuse_static(state, key):
@@ -43,7 +41,6 @@ def _reuse_static(state, key):
     dynamic, static = eqx.partition(state, eqx.is_array)
     static = _INIT_STATIC.setdefault(key, static)
     return eqx.combine(dynamic, static)
-
 
 
 def solve(name, fn, z0, args, *, max_steps, rtol, atol, run: Run, stage: str, coords: Coords, settled,
@@ -110,11 +107,9 @@ def solve(name, fn, z0, args, *, max_steps, rtol, atol, run: Run, stage: str, co
     return np.asarray(y), True, f"{stage}: {name} converged in {it + 1} iterations"
 
 
-
 def _dist(a, b) -> float:
     """Largest coordinate difference of two points in internal units (relative inverse focus, log tan)."""
     return float(np.max(np.abs(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64))))
-
 
 
 def moved_less_than(xtol, times=2):

@@ -63,7 +63,6 @@ def _scale(level, z, coords, spp, seed, run, renderer):
     return c if c > 0 and math.isfinite(c) else 1.0
 
 
-
 @dataclass
 class _Stages:
     """The solver runs of one fit: a local solve, and the unbiased refinement at full resolution."""
@@ -159,7 +158,6 @@ class _Stages:
         return (z3, ok3, f"{msg}; {msg2}; {msg3}") if ok3 else (z2, False, f"{msg}; {msg2}; {msg3}")
 
 
-
 def _starts(p: _Problem, full: Level, coords, depth_range, renderer, seed, run) -> list:
     """Where the refinement starts: ``init``, or the global search's starts (best first)."""
     if p.init is not None:
@@ -169,7 +167,6 @@ def _starts(p: _Problem, full: Level, coords, depth_range, renderer, seed, run) 
     found = global_search(p.scene, p.target, p.weight, coords, depth_range, pixel_tan, renderer=renderer,
                           fit_gain=p.fit_gain, seed=seed, run=run, config=p.config.search)
     return found.starts
-
 
 
 def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, renderer):
@@ -209,7 +206,6 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
                           f"fits within noise ({gap:.1f} standard errors worse); "
                           f"the twin on the other side of a depth is not ruled out by this image")
     return ranked[0][1]
-
 
 
 def _final(full, z, stages, p: _Problem, run):
@@ -253,7 +249,6 @@ def _final(full, z, stages, p: _Problem, run):
     return z, ok, msg, spp
 
 
-
 def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) -> dict:
     """Covariance of the estimate (the final pair's cluster jackknife; fresh Jacobians after a failed stage),
     its stderrs, J^T J, the exposure gain and the blur score."""
@@ -273,7 +268,6 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) 
     se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
     blur_z = _blur_warning(run, full, gain, p.warnings, p.config.blur_z) if paired else None  # needs the final pair
     return dict(cov=cov, gram=gram, se=se, gain=gain, paired=paired, blur_z=blur_z)
-
 
 
 def _corner_gap(full, lens, p: _Problem, spp, seed, run, renderer) -> float:
@@ -300,7 +294,6 @@ def _corner_gap(full, lens, p: _Problem, spp, seed, run, renderer) -> float:
     return (loss - est[0]) / sd if sd > 0 else math.inf
 
 
-
 def _status(ok, lens, se, blur_px, corner, config: FitConfig, warnings) -> str:
     """converged / undetermined / failed (see :func:`fit`), with a warning saying why where not converged."""
     if not ok:
@@ -316,10 +309,8 @@ def _status(ok, lens, se, blur_px, corner, config: FitConfig, warnings) -> str:
     return "converged"
 
 
-
 def _precision_met(lens, se, precision) -> bool:
     return bool(precision) and all(math.isfinite(e) and e <= precision * abs(v) for e, v in zip(se, lens))
-
 
 
 def _stage_stats(run) -> list:

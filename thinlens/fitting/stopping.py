@@ -88,9 +88,6 @@ def within_noise(run: Run, level: Level, coords: Coords, frac: float, xtol=1e-5,
     return settled
 
 
-
-
-
 def hopeless(this, floor, ratio, n_se) -> bool:
     """Whether a candidate's pair loss ``this`` (see Run.pair_loss) cannot come down to ``floor``."""
     if this is None or floor is None:

@@ -7,7 +7,6 @@ import numpy as np
 CLUSTER = 8
 
 
-
 def _cluster_sums(x: np.ndarray, k: int = CLUSTER) -> np.ndarray:
     """Sum an (H, W, ...) array over k x k pixel blocks (edge blocks partial)."""
     h, w = x.shape[:2]
@@ -15,7 +14,6 @@ def _cluster_sums(x: np.ndarray, k: int = CLUSTER) -> np.ndarray:
     pad = np.zeros((hp, wp) + x.shape[2:])
     pad[:h, :w] = x
     return pad.reshape(hp // k, k, wp // k, k, *x.shape[2:]).sum(axis=(1, 3)).reshape(-1, *x.shape[2:])
-
 
 
 def covariance(jac: np.ndarray, resid: np.ndarray, weight: np.ndarray, jac2: np.ndarray | None = None) -> np.ndarray:
@@ -52,12 +50,10 @@ CAP, CAP_QUANTILE = 10.0, 0.99
 CAP_STRIDE = 7
 
 
-
 def _cap(jacs) -> np.ndarray:
     """The clipping threshold per parameter of Jacobians ``jacs`` (..., 2): CAP times the CAP_QUANTILE quantile of |jacs|
     (over every CAP_STRIDE-th entry). Also called from the JAX estimating equation, as a host callback."""
     return CAP * np.quantile(np.abs(np.asarray(jacs).reshape(-1, 2)[::CAP_STRIDE]), CAP_QUANTILE, axis=0).astype(np.float64)
-
 
 
 def _pair_arrays(jacs, imgs, target, weight, gain=None):
@@ -75,7 +71,6 @@ def _pair_arrays(jacs, imgs, target, weight, gain=None):
     return J[0], J[1], r[0], r[1]
 
 
-
 def _pixel_outer(Ja: np.ndarray, Jb: np.ndarray) -> np.ndarray:
     """sum_c Ja[h, w, c, k] Jb[h, w, c, l], (H, W, 2, 2): four products, faster than np.einsum's generic loop."""
     out = np.empty(Ja.shape[:2] + (2, 2))
@@ -83,7 +78,6 @@ def _pixel_outer(Ja: np.ndarray, Jb: np.ndarray) -> np.ndarray:
         for m in (0, 1):
             out[..., k, m] = np.sum(Ja[..., k] * Jb[..., m], axis=-1)
     return out
-
 
 
 def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weight: np.ndarray, step=None,
@@ -114,12 +108,10 @@ def covariance_pair(jacs: np.ndarray, imgs: np.ndarray, target: np.ndarray, weig
     return covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight, gain=gain), step=step, jackknife=jackknife)
 
 
-
 def _pair_halves(Ja, Jb, ra, rb):
     """The paired estimate's pieces: symmetrised J_a^T J_b (2 x 2), and per pixel (H, W, 2) J_b^T r_a and J_a^T r_b."""
     gram = np.einsum("hwck,hwcl->kl", Ja, Jb)
     return 0.5 * (gram + gram.T), np.einsum("hwck,hwc->hwk", Jb, ra), np.einsum("hwck,hwc->hwk", Ja, rb)
-
 
 
 def covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
@@ -142,7 +134,6 @@ def covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
     return (len(d) - 1) / len(d) * (d.T @ d), gram
 
 
-
 def monte_carlo_covariance(Ja, Jb, ra, rb):
     """The Monte Carlo part of the paired estimate's covariance (for stopping tests), from :func:`_pair_arrays`.
 
@@ -157,7 +148,6 @@ def monte_carlo_covariance(Ja, Jb, ra, rb):
     gram, ba, ab = _pair_halves(Ja, Jb, ra, rb)
     h = _cluster_sums(ba - ab)
     return _sandwich(2.0 * gram, h.T @ h)
-
 
 
 def _sandwich(A, B):
