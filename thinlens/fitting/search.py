@@ -335,11 +335,9 @@ def global_search(scene, target, weight, coords, depth_range, pixel_tan, *, rend
     losses, inside = _race(windows, zs, (len(s), len(v)), coords, config, _seeds(seed, 100), run, result, "search")
     starts = _starts(zs, losses, inside, len(s), len(v), config.starts)
     step = np.array([s[1] - s[0] if len(s) > 1 else 0.1 * s[0], v[1] - v[0] if len(v) > 1 else 0.5])
-    h = step.copy()
     for rnd in range(config.zoom_rounds):
-        h = h / 2
-        starts, loss = _zoom(windows, starts, h, coords, config, _seeds(seed, 200 + rnd), run, result, "zoom")
+        starts, loss = _zoom(windows, starts, step / 2 ** (rnd + 1), coords, config, _seeds(seed, 200 + rnd), run,
+                             result, "zoom")
         result.best_loss = min(result.best_loss, loss)
-    refined = starts
-    result.starts = refined
+    result.starts = starts
     return result
