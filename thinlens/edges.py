@@ -330,6 +330,8 @@ class _Camera:
         pf = getattr(sensor, "pixel_filter", None)
         self.filter = None if pf is None or pf.is_identity else pf
         self.reach = 0.0 if self.filter is None else float(self.filter.radius)
+        self.n_reach = int(math.ceil(self.reach))  # pixels the splat reaches on each side
+        self.density = None if self.filter is None else _density_table(self.filter)
 
     def opaque(self) -> "_Camera":
         """A copy whose lens-dependent scalars are opaque Dr.Jit Float64 values: kernels traced
@@ -339,6 +341,9 @@ class _Camera:
         op = lambda v: dr.opaque(mi.Float64, v)  # noqa: E731
         c.A, c.b, c.pix = tuple(map(op, self.A)), tuple(map(op, self.b)), tuple(map(op, self.pix))
         c.f, c.t, c.dt_da, c.near = op(self.f), op(self.t), op(self.dt_da), op(self.near)
+        # the filter as data, not literals: a filter of another width (the fit's estimated blur) reuses the kernel
+        c.reach = op(self.reach)
+        c.density = None if self.density is None else mi.Float64(self.density)
         return c
 
     def project(self, x, u):
@@ -632,13 +637,34 @@ def _radiance(scene, sensor, integrator, cam, o, p, n, seed, active):
     return spec
 
 
+#: Entries of the splat's table of the pixel filter's normalised 1D kernel over [-radius, radius]
+#: (linear interpolation: within 1e-6 of the kernel for the smooth ones).
+DENSITY_TABLE = 4096
+
+
+def _density_table(pf) -> np.ndarray:
+    """The normalised kernel k(x) / ∫k of ``pf`` at DENSITY_TABLE + 1 points evenly over [-radius, radius]."""
+    return np.asarray(pf.density(np.linspace(-pf.radius, pf.radius, DENSITY_TABLE + 1)), dtype=np.float64)
+
+
+def _filter_weight(cam, x):
+    """The pixel filter's normalised 1D kernel at offsets x (px) from :meth:`_Camera.opaque`'s table; 0 outside."""
+    t = (x + cam.reach) * (DENSITY_TABLE / (2.0 * cam.reach))
+    i = mi.UInt32(dr.clip(dr.floor(t), 0, DENSITY_TABLE - 1))
+    lo = dr.gather(mi.Float64, cam.density, i)
+    hi = dr.gather(mi.Float64, cam.density, i + 1)
+    w = dr.fma(t - mi.Float64(i), hi - lo, lo)
+    return dr.select((t >= 0) & (t <= DENSITY_TABLE), w, 0.0)
+
+
 def _splat(acc, values, p, active, cam):
     """Add values[c][j] of edge points at pixel positions p to the pixels whose filter covers them.
 
     The boundary term weighs an edge point by the pixel's filter at that point,
     k_p(s): the box's indicator -- the pixel under the point -- or, with a
     dr_thinlens ``pixel_filter``, the normalised kernel k(s - c_q) (separable,
-    x and y) of every pixel q whose centre c_q is within the filter's radius.
+    x and y) of every pixel q whose centre c_q is within the filter's radius
+    (:func:`_filter_weight`). ``cam``: :meth:`_Camera.opaque`'s copy.
     """
     if cam.filter is None:
         pix = mi.UInt32(dr.floor(p[1])) * cam.W + mi.UInt32(dr.floor(p[0]))
@@ -646,14 +672,14 @@ def _splat(acc, values, p, active, cam):
             for j, v in enumerate(row):
                 dr.scatter_reduce(dr.ReduceOp.Add, acc[c][j], v, pix, active)
         return
-    pf, n = cam.filter, int(math.ceil(cam.reach))
+    n = cam.n_reach
     base = [mi.Int32(dr.floor(p[i])) for i in (0, 1)]
     for dy in range(-n, n + 1):
         qy = base[1] + dy
-        wy = pf.density(p[1] - (mi.Float64(qy) + 0.5))
+        wy = _filter_weight(cam, p[1] - (mi.Float64(qy) + 0.5))
         for dx in range(-n, n + 1):
             qx = base[0] + dx
-            w = pf.density(p[0] - (mi.Float64(qx) + 0.5)) * wy
+            w = _filter_weight(cam, p[0] - (mi.Float64(qx) + 0.5)) * wy
             ok = active & (qx >= 0) & (qx < cam.W) & (qy >= 0) & (qy < cam.H) & (w != 0)
             pix = mi.UInt32(dr.select(ok, qy * cam.W + qx, 0))
             for c, row in enumerate(values):
@@ -731,7 +757,7 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
                 q = [p[j] + offset * nrm[j] for j in (0, 1)]
                 return _radiance(scene, sensor, integrator, camo, o, q, n, rseed, active)
             dL = (2.0 * L(-eps) - L(-4 * eps)) - (2.0 * L(eps) - L(4 * eps))
-            _splat(acc, [[mi.Float64(dL[c]) * g[j] / n_total for j in range(2)] for c in range(C)], p, active, cam)
+            _splat(acc, [[mi.Float64(dL[c]) * g[j] / n_total for j in range(2)] for c in range(C)], p, active, camo)
             dr.eval(acc)  # one kernel: samples, the four radiance rays, the splat
         for c in range(C):
             for j in range(2):
