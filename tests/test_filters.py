@@ -72,7 +72,7 @@ def crop(pair, n):
 @pytest.mark.parametrize("spec, radius", [("box", 0.5), ("box:1.5", 0.75), ("tent", 1.0), ("gaussian", 2.0),
                                           ("gaussian:0.3", 1.2), ("blackman-harris", 1.5),
                                           ("Blackman_Harris:1.5", 1.5), ("mitchell", 2.0), ("catmullrom", 2.0),
-                                          ("lanczos", 3.0), ("lanczos:2", 2.0)])
+                                          ("lanczos", 3.0), ("lanczos:2", 2.0), ("blurred-box:0.25", 1.5)])
 def test_parse(spec, radius):
     pf = F.parse(spec)
     assert pf.radius == pytest.approx(radius)
@@ -95,7 +95,8 @@ def test_sensor_rejects_bad_spec():
         tl.load_scene(SCENE, width=W, height=H, pixel_filter="sinc")
 
 
-@pytest.mark.parametrize("spec", ["blackman-harris:1.5", "gaussian:0.5", "tent:1", "mitchell", "lanczos:3"])
+@pytest.mark.parametrize("spec", ["blackman-harris:1.5", "gaussian:0.5", "tent:1", "mitchell", "lanczos:3",
+                                  "blurred-box:0.3"])
 def test_offsets_follow_the_kernel(spec):
     """Offsets from the table, binned: chi^2 against |k| integrated over each bin (40 bins, 4e5 draws;
     the 99.9 % point of chi^2_39 is 72)."""
@@ -112,6 +113,20 @@ def test_offsets_follow_the_kernel(spec):
     chi2 = float(np.sum((obs[keep] - exp[keep]) ** 2 / exp[keep]))
     assert chi2 < 72, chi2
     assert pf.discrete_kernel().sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("stddev", [0.05, 0.3, 1.0])
+def test_blurred_box_is_box_convolved_with_gaussian(stddev):
+    """The fit's unknown-filter model: variance 1/12 + S^2 (to 1e-3: the support ends at 1/2 + 4 S, which
+    leaves out 3e-4 of a Gaussian's variance); the box convolved with the Gaussian numerically."""
+    pf = F.parse(f"blurred-box:{stddev}")
+    x = np.linspace(-pf.radius, pf.radius, 40001)
+    k = pf.kernel(x) / pf.integral
+    assert float(np.sum(k * x * x) / np.sum(k)) == pytest.approx(1 / 12 + stddev ** 2, rel=1e-3)
+    dx = x[1] - x[0]
+    gauss = np.exp(-0.5 * (x / stddev) ** 2) / (math.sqrt(2 * math.pi) * stddev)
+    conv = np.convolve((np.abs(x) <= 0.5).astype(float), gauss, mode="same") * dx
+    assert np.max(np.abs(conv - k)) < 2e-3 * k.max()
 
 
 def test_blackman_harris_is_cycles():

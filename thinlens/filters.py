@@ -43,6 +43,10 @@ works (the offset is applied in the image's pixel coordinates, tile by tile).
        v = 2π (x / 2W + 1/2), W = 1.5 by default
      - W (the window spans 2W: Cycles doubles the width)
      - Cycles ``BLACKMAN_HARRIS`` with ``filter_width`` W (Blender's default, 1.5)
+   * - ``blurred-box:S``
+     - Φ((x + 1/2)/S) - Φ((x - 1/2)/S) (Φ the normal CDF): the box pixel blurred by a Gaussian of stddev S
+     - 1/2 + 4 S
+     - the fit's unknown-filter model (``target_filter="estimate"``): its variance is 1/12 + S²
    * - ``mitchell``, ``catmullrom``
      - Mitchell–Netravali with (B, C) = (1/3, 1/3), (0, 1/2)
      - 2
@@ -79,9 +83,10 @@ TABLE_SIZE = 1 << 16
 #: Resolution of the fine grid (over the support) the table and the normalisations are computed on.
 _FINE = 1 << 20
 
-KINDS = ("box", "tent", "gaussian", "blackman-harris", "mitchell", "catmullrom", "lanczos")
-_DEFAULT_PARAM = {"box": 1.0, "tent": 1.0, "gaussian": 0.5, "blackman-harris": 1.5, "lanczos": 3.0}
+KINDS = ("box", "tent", "gaussian", "blackman-harris", "blurred-box", "mitchell", "catmullrom", "lanczos")
+_DEFAULT_PARAM = {"box": 1.0, "tent": 1.0, "gaussian": 0.5, "blackman-harris": 1.5, "blurred-box": 0.5, "lanczos": 3.0}
 _PARAM_NAME = {"box": "width (px)", "tent": "radius (px)", "gaussian": "stddev (px)",
+               "blurred-box": "Gaussian stddev (px)",
                "blackman-harris": "width (px, Cycles' filter_width)", "lanczos": "lobes"}
 _MITCHELL = {"mitchell": (1.0 / 3.0, 1.0 / 3.0), "catmullrom": (0.0, 0.5)}
 
@@ -93,10 +98,14 @@ class _Ops:
         if type(x).__module__.split(".")[0] == "drjit":
             import drjit as dr
             self.abs, self.cos, self.sin, self.exp = dr.abs, dr.cos, dr.sin, dr.exp
-            self.where, self.maximum = dr.select, dr.maximum
+            self.where, self.maximum, self.erf = dr.select, dr.maximum, dr.erf
         else:
             self.abs, self.cos, self.sin, self.exp = np.abs, np.cos, np.sin, np.exp
             self.where, self.maximum = np.where, np.maximum
+            self.erf = lambda x: _ERF(x).astype(np.float64)
+
+
+_ERF = np.frompyfunc(math.erf, 1, 1)
 
 
 @dataclass(frozen=True)
@@ -161,6 +170,9 @@ class PixelFilter:
         elif self.kind == "blackman-harris":
             v = (2.0 * math.pi) * (x / (2.0 * self.param) + 0.5)
             k = 0.35875 - 0.48829 * ops.cos(v) + 0.14128 * ops.cos(2.0 * v) - 0.01168 * ops.cos(3.0 * v)
+        elif self.kind == "blurred-box":
+            c = 1.0 / (math.sqrt(2.0) * self.param)
+            k = 0.5 * (ops.erf((x + 0.5) * c) - ops.erf((x - 0.5) * c))
         elif self.kind in _MITCHELL:
             B, C = _MITCHELL[self.kind]
             x2, x3 = ax * ax, ax * ax * ax
@@ -218,6 +230,7 @@ def parse(spec) -> PixelFilter:
     if kind == "lanczos" and param != int(param):
         raise ValueError(f"pixel_filter {spec!r}: the lanczos lobes must be an integer, got {param!r}")
     radius = {"box": param / 2, "tent": param, "gaussian": 4 * param, "blackman-harris": param,
+              "blurred-box": 0.5 + 4 * param,
               "lanczos": param}[kind]
     if radius > 16:
         raise ValueError(f"pixel_filter {spec!r}: support radius {radius:g} px is over 16 px")
