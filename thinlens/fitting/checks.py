@@ -50,6 +50,8 @@ def _check_target(scene, target, mask, warnings):
         if m.shape[:2] != (h, w):
             raise ValueError(f"mask: shape {m.shape} does not match the film's {h}x{w} (HxW)")
         weight *= (m.reshape(h, w, -1).astype(bool).all(axis=-1, keepdims=True))
+        if weight.sum() < 16:
+            raise ValueError(f"mask: selects {int(weight.sum())} pixels; the fit needs at least 16")
     bad = ~np.all(np.isfinite(t), axis=-1, keepdims=True)
     if bad.any():
         frac = bad.mean()
