@@ -125,7 +125,8 @@ def test_result_fields_and_history(small, tmp_path):
     d = json.loads((tmp_path / "r.json").read_text())
     assert list(d) == ["focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "status",
                        "message", "warnings", "covariance", "gains", "blur_z", "corner_z", "loss", "precision",
-                       "precision_met", "spp", "stages", "history", "renders", "wall_time_s"]
+                       "precision_met", "spp", "target_filter", "target_blur", "target_blur_stderr",
+                       "filter_shape_z", "stages", "history", "renders", "wall_time_s"]
     assert d["status"] in ("converged", "undetermined", "failed") and (d["status"] == "converged") == r.converged
     assert np.allclose(np.sqrt(np.diag(d["covariance"])), [r.focus_dist_stderr, r.defocus_angle_stderr])
     assert sum(st["renders"] for st in d["stages"]) == d["history"][-1]["renders"]

@@ -184,7 +184,7 @@ class Case:
     target_spp: int = 2048
     precision: float = 0.005      # the goal the fit is given (and held to)
     target_file: str | None = None    # another renderer's image instead of Mitsuba's thinlens
-    target_filter: str | None = None  # that image's pixel filter, given to the fit
+    target_filter: str | None = None  # that image's pixel filter, given to the fit ("estimate": not told)
 
 
 CASES = (
@@ -202,6 +202,8 @@ CASES = (
     Case("single_plane", plane, (2.9, 2.6), expect="undetermined", note="one depth"),
     Case("cycles_bh", cycles, (5.2, 2.2034122304127495), note="Blender Cycles, Blackman-Harris 1.5 px (given)",
          target_file=str(CYCLES / "target.exr"), target_filter="blackman-harris:1.5"),
+    Case("cycles_unknown", cycles, (5.2, 2.2034122304127495), note="Blender Cycles, its filter not told (estimated)",
+         target_file=str(CYCLES / "target.exr"), target_filter="estimate"),
 )
 
 

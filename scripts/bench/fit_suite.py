@@ -6,7 +6,7 @@
 
 Each case's target is Mitsuba's ``thinlens`` at the truth (``--target-spp``,
 default the case's 2048); the fit starts blind at the scene's 64 spp. Writes
-DIR/suite.csv and DIR/suite.md: error, stderr, error/stderr, status,
+DIR/suite.csv and DIR/suite.md (and each case's FitResult as DIR/CASE.json): error, stderr, error/stderr, status,
 render-equivalents (seconds over one render at 64 spp, timed in the same
 process) and seconds per case, and the verdict of the pass rule: within
 max(0.5%, 3 stderr) of the truth, status ``converged`` and stderrs within the
@@ -48,6 +48,7 @@ def main(argv=None):
             print(c.name, "error:", e, flush=True)
             continue
         sec = time.perf_counter() - t
+        r.to_json(out / f"{c.name}.json")
         rel, z = suite.errors(r, c.truth)
         row = dict(case=c.name, note=c.note, goal=f"{100 * goal:g}%", truth=f"({c.truth[0]:g}, {c.truth[1]:g})", blur_px=f"{blur:.2f}",
                    focus_err=f"{100 * rel[0]:+.2f}%", angle_err=f"{100 * rel[1]:+.2f}%",

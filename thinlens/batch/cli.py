@@ -34,6 +34,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--solver", default=None, help="fit(solver=...)")
     ap.add_argument("--seed", type=int, default=None, help="fit(seed=...)")
     ap.add_argument("--exposure", default=None, help="fit(exposure=...): fit or fixed")
+    ap.add_argument("--target-filter", default=None, metavar="SPEC",
+                    help="fit(target_filter=...): the targets' pixel filter (e.g. blackman-harris:1.5), or "
+                         "'estimate' when it is not known")
     ap.add_argument("-D", dest="defines", action="append", default=[], metavar="NAME=VALUE",
                     help="a scene $NAME value for every job (a job's own defines win)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -56,8 +59,11 @@ def _main(argv=None) -> int:
     engine = EngineConfig(address=args.address, workers=args.workers, cpus_per_worker=args.cpus_per_worker,
                           threads_per_worker=args.threads, max_retries=args.max_retries,
                           log_to_driver=args.worker_logs, working_dir=args.working_dir)
-    fit_kwargs = {k: v for k, v in dict(spp=args.spp, solver=args.solver, seed=args.seed,
-                                        exposure=args.exposure, precision=_precision(args.precision)).items()
+    if args.target_filter not in (None, "estimate"):
+        from ..filters import parse
+        parse(args.target_filter)  # a bad spec is bad input, before Ray starts
+    fit_kwargs = {k: v for k, v in dict(spp=args.spp, solver=args.solver, seed=args.seed, exposure=args.exposure,
+                                        precision=_precision(args.precision), target_filter=args.target_filter).items()
                   if v is not None}
     report = fit_many(jobs, args.out, engine=engine, progress=not args.quiet, **fit_kwargs)
     n_ok = len(report.rows) - len(report.failed)

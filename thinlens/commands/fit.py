@@ -53,7 +53,9 @@ def main(argv=None):
                     help="sensor width in mm (Blender camera.sensor_width): adds the field of view to the report")
     ap.add_argument("--target-filter", default=None, metavar="SPEC",
                     help="the target's pixel filter, rendered by the fit: box, tent:R, gaussian:S, mitchell, "
-                         "catmullrom, lanczos:L, blackman-harris:W (Blender Cycles' default: blackman-harris:1.5)")
+                         "catmullrom, lanczos:L, blackman-harris:W (Blender Cycles' default: blackman-harris:1.5); "
+                         "or 'estimate' when it is not known (a Gaussian blur of the box pixel is fitted beside "
+                         "the lens, at a few fits' cost)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("-D", dest="defines", action="append", default=[], metavar="NAME=VALUE",
                     help="set a $NAME parameter of the scene's XML (e.g. -D width=128), as Mitsuba's -D")
@@ -90,19 +92,17 @@ def main(argv=None):
         raise UsageError(f"--precision must be in [0, 1) (a relative stderr), got {args.precision}")
     if args.max_spp is not None and args.max_spp < (args.spp or 2):
         raise UsageError(f"--max-spp must be >= --spp, got {args.max_spp}")
-    if args.target_filter is not None:
+    if args.target_filter not in (None, "estimate"):
         from thinlens.filters import parse
         parse(args.target_filter)
     target = tl.read_image(args.target)
     scene = tl.load_scene(args.scene, **parse_defines(args.defines))
-    if args.target_filter is not None:
-        from thinlens.camera import with_target_filter
-        scene = with_target_filter(scene, args.target_filter)
     kw = {} if not args.no_edges else {"edges": False}
     from thinlens.render import RenderError
     try:
         result = tl.fit(scene, target, init=init, spp=args.spp, precision=args.precision, max_spp=args.max_spp,
-                        solver=args.solver, seed=args.seed, exposure=args.exposure, progress=not args.quiet, **kw)
+                        solver=args.solver, seed=args.seed, exposure=args.exposure, target_filter=args.target_filter,
+                        progress=not args.quiet, **kw)
     except RenderError as e:
         print(f"error: the fit failed: {e}", file=sys.stderr)
         if args.json:
@@ -120,7 +120,9 @@ def main(argv=None):
         write_json(out, args.json)
     if args.plot:
         from thinlens.plots import plot_fit
-        plot_fit(scene, target, result, args.plot, exposure=args.exposure)
+        from thinlens.camera import with_target_filter
+        shown = scene if result.target_filter is None else with_target_filter(scene, result.target_filter)
+        plot_fit(shown, target, result, args.plot, exposure=args.exposure)
     return EXIT[result.status]
 
 

@@ -42,6 +42,8 @@ The data's way through :func:`fit`:
    Mitsuba's (another renderer, a photo) is not read as a different blur.
    The lens directions are nearly orthogonal to the gain (defocus moves
    light, it does not add or remove it), so this costs little precision.
+   With ``target_filter="estimate"`` the target's pixel filter, a Gaussian
+   blur of the box pixel, is fitted too (:mod:`.target_blur`).
 8. **Uncertainty.** The cluster jackknife (8x8-pixel clusters, for pixel
    filters that correlate neighbours; see :func:`covariance_pair`) of the
    last evaluation's estimating equation, from its two Jacobians and
@@ -77,7 +79,9 @@ integrator) -> ``coords`` -> ``level`` (target, mask, exposure) -> ``search``
 shape; ``stopping``: when a stage has settled) -> ``ranking`` ->
 ``uncertainty`` -> ``diagnostics`` -> ``result``; ``stages`` holds the
 steps and ``pipeline`` the function :func:`fit` that runs them; ``run`` the
-book-keeping they share, ``config`` the settings.
+book-keeping they share, ``config`` the settings; ``target_blur`` the loop
+of fits with ``target_filter="estimate"`` (the target's unknown filter as a
+third parameter).
 """
 from .config import EXPOSURES, SOLVERS, FitConfig
 from .coords import Coords

@@ -53,6 +53,13 @@ class FitConfig:
     ``blur_z``: a warning when the score test of a depth-independent blur
     (another pixel filter) is beyond this many standard errors (under a
     correct model it is centred, with sd about 1.4 on the examples).
+
+    With ``target_filter="estimate"`` (:mod:`thinlens.fitting.target_blur`):
+    ``blur_fits``, the most fits of the lens with the target's blur s
+    updated between them; ``blur_settle``: s has settled when its step is
+    within this many of its standard errors, or moves the lens by less than
+    this many of the lens' standard errors; ``blur_evidence``: s leaves 0
+    (the box pixel) only for a step beyond this many standard errors.
     """
 
     precision: float | None = 0.005
@@ -71,11 +78,16 @@ class FitConfig:
     max_move: float = 0.5
     lm_step0: float = 10.0
     blur_z: float = 5.0
+    blur_fits: int = 6
+    blur_settle: float = 0.5
+    blur_evidence: float = 2.0
 
     def __post_init__(self):
         if self.search is None:
             object.__setattr__(self, "search", SearchConfig())
         if self.precision is not None and not (0 <= self.precision < 1):
             raise ValueError(f"precision must be in [0, 1) (a relative stderr), got {self.precision!r}")
+        if int(self.blur_fits) < 1:
+            raise ValueError(f"blur_fits must be >= 1, got {self.blur_fits!r}")
         if int(self.max_spp_factor) < 1:
             raise ValueError(f"max_spp_factor must be >= 1, got {self.max_spp_factor!r}")

@@ -10,6 +10,7 @@ from tqdm import tqdm
 
 from .. import bridge
 from ..camera import get_lens, set_lens, with_target_filter
+from ..filters import parse
 from .checks import _Problem
 from .config import FitConfig
 from .coords import Coords
@@ -20,6 +21,7 @@ from .run import Run
 from .scene import _max_blur_px, choose_integrator, scene_depths
 from .stages import (_corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _Stages, _starts,
                      _status, _uncertainty, warm_up)
+from .target_blur import ESTIMATE, estimate_target_filter
 
 
 def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, solver="levenberg-marquardt", mask=None,
@@ -43,7 +45,9 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     ``exposure``: "fit" (default: one gain per colour channel between render
     and target, profiled out) or "fixed"; ``target_filter``: the target's
     pixel filter where known (a :mod:`thinlens.filters` spec, e.g.
-    "blackman-harris:1.5", Blender Cycles' default), rendered by the fit;
+    "blackman-harris:1.5", Blender Cycles' default), rendered by the fit, or
+    "estimate" where it is not: a Gaussian blur of the box pixel is fitted
+    beside the lens (:mod:`thinlens.fitting.target_blur`; a few fits' cost);
     ``edges``: passed to the Jacobian;
     ``unbiased=False``: plain L2 everywhere, for comparison only; ``config``:
     a :class:`FitConfig`.
@@ -56,10 +60,23 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     when the renderer fails.
     """
     config = config or FitConfig()
-    if target_filter is not None:
-        scene = with_target_filter(scene, target_filter)
     if precision is not None:
         config = dataclasses.replace(config, precision=precision)
+    kw = dict(spp=spp, max_spp=max_spp, solver=solver, mask=mask, seed=seed, progress=progress, exposure=exposure,
+              edges=edges, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol)
+    if target_filter == ESTIMATE:
+        return estimate_target_filter(_fit, scene, target, init, config, kw)
+    if target_filter is not None:
+        scene = with_target_filter(scene, target_filter)
+    result, _ = _fit(scene, target, init, config, **kw)
+    result.target_filter = None if target_filter is None else parse(target_filter).spec
+    return result
+
+
+def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progress, exposure, edges, unbiased,
+         max_steps, rtol, atol, blur=False):
+    """:func:`fit` on a scene that renders the target's filter; returns the result and, with ``blur``, the
+    final pair's :class:`BlurStep` (None without one)."""
     p = _Problem.make(scene, target, init=init, spp=spp, max_spp=max_spp, solver=solver, mask=mask, exposure=exposure,
                       config=config)
     f0, a0 = get_lens(p.scene)
@@ -79,7 +96,7 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
         if warm is not None:
             warm.join()
         stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, seed=seed, solver=solver,
-                         unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config,
+                         unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config, blur=blur,
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
         z = _refine_starts(full, starts, stages, p, seed, run, coords, renderer)
         z, ok, msg, spp_used = _final(full, z, stages, p, run)
@@ -107,12 +124,15 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     finally:
         run.bar.close()
         set_lens(p.scene, focus_dist=f0, defocus_angle=a0)
-    return FitResult(focus_dist=lens[0], defocus_angle=lens[1], focus_dist_stderr=float(se[0]),
-                     defocus_angle_stderr=float(se[1]), status=status, message=f"{msg}; rendered with {integrator_note}",
-                     warnings=p.warnings, covariance=np.asarray(unc["cov"], dtype=float).tolist(),
-                     gains=None if unc["gain"] is None or not p.fit_gain else [float(g) for g in unc["gain"]],
-                     blur_z=unc["blur_z"], corner_z=None if math.isnan(corner) else float(corner),
-                     loss=None if final_pair is None else float(final_pair[0]),
-                     precision=config.precision, precision_met=precision_met, spp=int(spp_used),
-                     stages=_stage_stats(run), history=run.history, renders=run.renders,
-                     wall_time_s=time.perf_counter() - run.t0)
+    result = FitResult(focus_dist=lens[0], defocus_angle=lens[1], focus_dist_stderr=float(se[0]),
+                       defocus_angle_stderr=float(se[1]), status=status,
+                       message=f"{msg}; rendered with {integrator_note}",
+                       warnings=p.warnings, covariance=np.asarray(unc["cov"], dtype=float).tolist(),
+                       gains=None if unc["gain"] is None or not p.fit_gain else [float(g) for g in unc["gain"]],
+                       blur_z=unc["blur_z"], filter_shape_z=unc["shape_z"],
+                       corner_z=None if math.isnan(corner) else float(corner),
+                       loss=None if final_pair is None else float(final_pair[0]),
+                       precision=config.precision, precision_met=precision_met, spp=int(spp_used),
+                       stages=_stage_stats(run), history=run.history, renders=run.renders,
+                       wall_time_s=time.perf_counter() - run.t0)
+    return result, unc["blur_step"]

@@ -31,6 +31,14 @@ class FitResult:
     ``precision_met``: whether both stderrs are within it, ``spp``: the final
     stage's samples per pixel; ``stages``: per stage (search, zoom, refine,
     final, corner, ...) its evaluations, renderer calls and seconds.
+    ``target_filter``: the pixel filter the fit rendered for the target (a
+    :mod:`thinlens.filters` spec; None: the scene's film). With
+    ``target_filter="estimate"``, ``target_blur`` and ``target_blur_stderr``
+    (px^2): the variance of the Gaussian blur of the box pixel estimated for
+    the target (negative: sharper than a box), ``filter_shape_z`` the score
+    test of a kernel shape the blurred box does not have (its 4th cumulant:
+    negative lobes), and the stages and history of every fit it took, each
+    entry with its ``fit`` index and filter.
 
     ``history`` holds one entry per renderer evaluation: ``stage``,
     ``iteration`` (the solver's iteration in that stage, or the search's
@@ -58,6 +66,10 @@ class FitResult:
     precision: float | None = None
     precision_met: bool = False
     spp: int = 0
+    target_filter: str | None = None
+    target_blur: float | None = None
+    target_blur_stderr: float | None = None
+    filter_shape_z: float | None = None
     stages: list = field(default_factory=list)
     history: list = field(default_factory=list)
     renders: int = 0
@@ -85,6 +97,9 @@ class FitResult:
                  f"defocus_angle = {self.defocus_angle:.6g} ± {self.defocus_angle_stderr:.3g} deg",
                  f"status: {self.status} ({self.message})",
                  f"renders: {self.renders}, wall time: {self.wall_time_s:.1f} s, final spp: {self.spp}"]
+        if self.target_blur is not None:
+            lines.append(f"target filter: the box pixel blurred by a Gaussian of variance {self.target_blur:.3g} ± "
+                         f"{self.target_blur_stderr:.2g} px^2 (rendered: {self.target_filter})")
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 

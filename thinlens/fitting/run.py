@@ -6,6 +6,7 @@ import time
 import mitsuba as mi
 import numpy as np
 
+from .diagnostics import blur_columns, blur_step, shape_misfit
 from .level import Level
 from .uncertainty import _pair_arrays, covariance_of_pair, monte_carlo_covariance, pair_variance
 
@@ -23,6 +24,7 @@ class Run:
         self.bar = None
         self.last = None  # (kind, (f, a), images, jacobians or None) of the latest renderer call
         self._last_arrays = None
+        self._last_blur = None
         self.step_start = 0  # history index of the current solver step's first evaluation
 
     def counter(self, level: Level):
@@ -33,7 +35,7 @@ class Run:
             r = r.mean(axis=0) if kind == "pair" else r
             self.log(kind, params, float(np.sum(r * r) / level.n_used))
             self.last = (kind, params, imgs, jacs)
-            self._last_arrays = None
+            self._last_arrays = self._last_blur = None
         return count
 
     def _pair(self, level: Level):
@@ -45,18 +47,49 @@ class Run:
                                              gain=level.gain(self.last[2]))
         return self._last_arrays
 
-    def pair_covariance(self, level: Level, at):
+    def blur_pair(self, level: Level):
+        """:meth:`_pair` with the target's blur a third column (:func:`blur_columns`), built once per call."""
+        arrays = self._pair(level)
+        if arrays is None:
+            return None
+        if self._last_blur is None:
+            imgs = np.asarray(self.last[2], dtype=np.float64) * level.gain(self.last[2])
+            self._last_blur = (*blur_columns(arrays[0], arrays[1], imgs[0], imgs[1], level.weight), *arrays[2:])
+        return self._last_blur
+
+    def lens_step(self, at) -> np.ndarray:
+        """The lens ``at`` minus the latest call's: where the one-step estimate lies from the evaluated lens."""
+        return np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
+
+    def pair_covariance(self, level: Level, at, blur=False):
         """:func:`covariance_pair` of the latest call if it was a pair with Jacobians (else None), at the lens ``at``.
 
         ``at`` (focus_dist, defocus_angle): where the covariance is for -- the
         one-step estimate lies a Newton step from the evaluated lens, and the
         estimating function's cluster terms are carried there to first order.
+        ``blur``: with the target's blur a third parameter (:meth:`blur_step`:
+        at the joint estimate); the lens' 2x2 block.
         """
+        if blur:
+            bs = self.blur_step(level, at)
+            return None if bs is None else (bs.covariance[:2, :2], bs.gram[:2, :2])
         arrays = self._pair(level)
         if arrays is None:
             return None
-        step = np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
-        return covariance_of_pair(*arrays, step=step, jackknife=self.jackknife)
+        return covariance_of_pair(*arrays, step=self.lens_step(at), jackknife=self.jackknife)
+
+    def filter_shape_z(self, level: Level):
+        """:func:`shape_misfit` of the latest call if it was a pair with Jacobians (else None)."""
+        arrays = self.blur_pair(level)
+        if arrays is None:
+            return None
+        imgs = np.asarray(self.last[2], dtype=np.float64) * level.gain(self.last[2])
+        return shape_misfit(*arrays, imgs[0], imgs[1], level.weight)
+
+    def blur_step(self, level: Level, at):
+        """:func:`blur_step` of the latest call if it was a pair with Jacobians (else None), from the lens ``at``."""
+        arrays = self.blur_pair(level)
+        return None if arrays is None else blur_step(*arrays, step=self.lens_step(at), jackknife=self.jackknife)
 
     def pair_loss(self, level: Level):
         """The latest pair call's corrected loss, its Monte Carlo variance and Newton decrement (else None).

@@ -79,6 +79,7 @@ class _Stages:
     atol: float
     scale: float
     config: FitConfig = None
+    blur: bool = False  # the target's blur a third parameter of the covariance (target_filter="estimate")
 
     @property
     def least_squares(self) -> bool:
@@ -224,7 +225,8 @@ def _final(full, z, stages, p: _Problem, run):
         if not ok or not cfg.precision or not stages.paired:
             return z, ok, msg, spp
         lens = np.array(stages.coords.to_lens_np(z))
-        total = run.pair_covariance(full, at=lens)
+        lens_only = run.pair_covariance(full, at=lens)
+        total = run.pair_covariance(full, at=lens, blur=True) if stages.blur else lens_only
         noise = run.noise_covariance(full)
         if total is None or noise is None:
             return z, ok, msg, spp
@@ -233,7 +235,14 @@ def _final(full, z, stages, p: _Problem, run):
         short = var > (cfg.precision * lens) ** 2
         if not np.any(short) or not np.all(np.isfinite(var)):
             return z, ok, msg, spp
-        own = np.clip(var - mc, 0, None)  # the target's noise (and any misfit): not the renders'
+        var2 = np.diag(lens_only[0])
+        own = np.clip(var2 - mc, 0, None)  # the target's noise (and any misfit): not the renders'
+        if stages.blur:
+            # The split is the lens-only one: with the blur's column D = Laplacian(I) / 2 the difference
+            # of the pair's halves misses part of the noise products (D_a is correlated with r_a), and
+            # the target's part looked 4x too large on a tilted plane. The rest of the profile
+            # variance is taken for the renders'.
+            mc = np.clip(var - own, 0, None)
         if np.all(mc[short] < 0.25 * var[short]):
             i = int(np.argmax(np.where(short, var / goal, 0)))
             p.warnings.append(f"precision: the target's own noise limits {PARAMS[i]} to a stderr of about "
@@ -251,8 +260,11 @@ def _final(full, z, stages, p: _Problem, run):
 
 def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) -> dict:
     """Covariance of the estimate (the final pair's cluster jackknife; fresh Jacobians after a failed stage),
-    its stderrs, J^T J, the exposure gain and the blur score."""
-    cov, gram = (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None)
+    its stderrs, J^T J, the exposure gain and the blur score. With ``stages.blur`` the target's extra blur is a
+    third parameter (:func:`blur_step`, from the final pair): the lens covariance is then its 2x2 block."""
+    step = run.blur_step(full, at=lens) if stages.paired and ok and stages.blur else None
+    cov, gram = ((step.covariance[:2, :2], step.gram[:2, :2]) if step is not None else
+                 (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None))
     paired = cov is not None
     gain = full.gain(run.last[2]) if paired else None
     if cov is None:
@@ -267,7 +279,8 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) 
         gram = 0.5 * (gram + gram.T)
     se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
     blur_z = _blur_warning(run, full, gain, p.warnings, p.config.blur_z) if paired else None  # needs the final pair
-    return dict(cov=cov, gram=gram, se=se, gain=gain, paired=paired, blur_z=blur_z)
+    shape_z = run.filter_shape_z(full) if step is not None else None
+    return dict(cov=cov, gram=gram, se=se, gain=gain, paired=paired, blur_z=blur_z, blur_step=step, shape_z=shape_z)
 
 
 def _corner_gap(full, lens, p: _Problem, spp, seed, run, renderer) -> float:

@@ -72,10 +72,11 @@ def _pair_arrays(jacs, imgs, target, weight, gain=None):
 
 
 def _pixel_outer(Ja: np.ndarray, Jb: np.ndarray) -> np.ndarray:
-    """sum_c Ja[h, w, c, k] Jb[h, w, c, l], (H, W, 2, 2): four products, faster than np.einsum's generic loop."""
-    out = np.empty(Ja.shape[:2] + (2, 2))
-    for k in (0, 1):
-        for m in (0, 1):
+    """sum_c Ja[h, w, c, k] Jb[h, w, c, l], (H, W, K, K): K^2 products, faster than np.einsum's generic loop."""
+    K = Ja.shape[-1]
+    out = np.empty(Ja.shape[:2] + (K, K))
+    for k in range(K):
+        for m in range(K):
             out[..., k, m] = np.sum(Ja[..., k] * Jb[..., m], axis=-1)
     return out
 
@@ -157,7 +158,7 @@ def _sandwich(A, B):
             if not np.all(np.isfinite(Ai)) or np.linalg.cond(A) > 1e14:
                 raise np.linalg.LinAlgError
         except np.linalg.LinAlgError:
-            return np.full((2, 2), np.inf)
+            return np.full(A.shape, np.inf)
     return Ai @ B @ Ai
 
 

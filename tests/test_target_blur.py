@@ -1,0 +1,142 @@
+"""target_filter="estimate": the target's unknown pixel filter, a Gaussian blur of the box pixel fitted beside the lens.
+
+The joint step and its covariance are checked on a synthetic linear problem
+(where the truth is known exactly and the noise can be redrawn); the whole
+route on a rendered scene with depth, with Blender's default filter, through
+the command line.
+"""
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import thinlens as tl
+from thinlens.camera import with_target_filter
+from thinlens.fitting.diagnostics import blur_columns, blur_step, laplacian, spectral_laplacian
+from thinlens.fitting.target_blur import BORDER_PX, _inner, _next_blur, blurred_box
+from thinlens.fitting.config import FitConfig
+from thinlens.scenes import example_path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def smooth_field(rng, h, w, c, k=3):
+    """A random image smooth over ~k px (box-blurred white noise), so that its Laplacian is meaningful."""
+    x = rng.standard_normal((h + 2 * k, w + 2 * k, c))
+    for _ in range(2):
+        x = sum(np.roll(x, d, axis=0) for d in range(-k, k + 1)) / (2 * k + 1)
+        x = sum(np.roll(x, d, axis=1) for d in range(-k, k + 1)) / (2 * k + 1)
+    return x[k:-k, k:-k]
+
+
+def synthetic(rng, truth, noise=0.02, parallel=False, h=48, w=64, c=3):
+    """Two noisy renders and Jacobians of a linear model, and a target at lens offset truth[:2] and blur truth[2]."""
+    X = smooth_field(np.random.default_rng(1), h, w, c) + 1.0
+    J = np.stack([smooth_field(np.random.default_rng(2), h, w, c), smooth_field(np.random.default_rng(3), h, w, c)], -1)
+    D = 0.5 * spectral_laplacian(X)  # the derivative blur_columns computes
+    if parallel:  # the blur direction a lens direction: a single depth
+        J[..., 0] = D
+    T = X + J @ np.asarray(truth[:2]) + truth[2] * D  # the target s blurrier, at lens offset truth[:2]
+    imgs = [X + noise * rng.standard_normal(X.shape) for _ in range(2)]
+    jacs = [J + noise * rng.standard_normal(J.shape) for _ in range(2)]
+    weight = np.ones((h, w, 1))
+    J3a, J3b = blur_columns(jacs[0], jacs[1], imgs[0], imgs[1], weight)
+    return J3a, J3b, imgs[0] - T, imgs[1] - T
+
+
+def test_spectral_laplacian_is_exact_where_the_stencil_falls_short():
+    """cos(pi k (x + 1/2) / W) is even about both borders: its mirror extension is periodic and the spectral
+    Laplacian exact (to rounding), at frequencies where the 5-point stencil is 10-40% low."""
+    h, w = 24, 32
+    y, x = np.mgrid[0:h, 0:w] + 0.5
+    for ky, kx in ((3, 5), (10, 20)):
+        f = (np.cos(np.pi * ky * y / h) * np.cos(np.pi * kx * x / w))[..., None]
+        want = -((np.pi * ky / h) ** 2 + (np.pi * kx / w) ** 2) * f
+        assert np.max(np.abs(spectral_laplacian(f) - want)) < 1e-9 * np.max(np.abs(want))
+    stencil = np.vdot(laplacian(f)[2:-2, 2:-2], want[2:-2, 2:-2]) / np.vdot(want[2:-2, 2:-2], want[2:-2, 2:-2])
+    assert 0.5 < stencil < 0.9, stencil
+
+
+def test_blur_step_is_unbiased_and_its_stderr_calibrated():
+    """Over 200 noise draws the joint step's mean is the truth (within 3 standard errors of the mean) and the
+    spread of its s component matches the reported stderr (within 20%: 200 draws give a stderr's spread ~5%)."""
+    truth = (0.02, -0.01, 0.15)
+    rng = np.random.default_rng(0)
+    steps = [blur_step(*synthetic(rng, truth)) for _ in range(200)]
+    d = np.array([s.step for s in steps])
+    sd = d.std(axis=0)
+    assert np.all(np.abs(d.mean(axis=0) - truth) < 3 * sd / math.sqrt(len(d))), (d.mean(axis=0), sd)
+    se = np.mean([s.stderr for s in steps])
+    assert 0.8 < sd[2] / se < 1.2, (sd[2], se)
+    assert np.sqrt(np.mean([s.covariance[0, 0] for s in steps])) == pytest.approx(sd[0], rel=0.2)
+    assert all(s.separable > 0.5 for s in steps)
+
+
+def test_blur_step_knows_a_single_depth():
+    """The blur direction equal to a lens direction: nothing left to separate, and the covariance says so."""
+    s = blur_step(*synthetic(np.random.default_rng(0), (0.0, 0.0, 0.1), parallel=True))
+    assert s.separable < 0.02
+    assert not (s.stderr < 1.0)
+
+
+def test_next_blur_secant_and_evidence():
+    cfg = FitConfig()
+    class Step:
+        def __init__(self, ds, se):
+            self.step, self.stderr = np.array([0.0, 0.0, ds]), se
+    assert _next_blur(0.0, Step(0.03, 0.02), None, cfg) == 0.0  # under 2 stderr: stays the box
+    assert _next_blur(0.0, Step(0.1, 0.02), None, cfg) == pytest.approx(0.1)
+    # steps shrinking by a half each fit: the secant goes to the limit 0.1 + 0.05 / (1 - 0.5) = 0.2
+    assert _next_blur(0.1, Step(0.05, 0.02), (0.0, 0.1), cfg) == pytest.approx(0.2)
+    assert _next_blur(0.1, Step(-0.5, 0.02), None, cfg) == 0.0  # s >= 0
+    assert blurred_box(0.0) == "box" and blurred_box(0.04) == "blurred-box:0.2"
+
+
+def test_border_left_out():
+    m = _inner(np.zeros((24, 32, 3)), None)
+    assert m.sum() == (24 - 2 * BORDER_PX) * (32 - 2 * BORDER_PX) and not m[0].any() and m[BORDER_PX, BORDER_PX]
+    with pytest.raises(ValueError, match="too small"):
+        _inner(np.zeros((10, 10, 3)), None)
+
+
+def test_estimate_refused_on_a_filtered_film(example):
+    s = example("spheres")
+    import mitsuba as mi
+    d = {"type": "scene", "sensor": {"type": "dr_thinlens", "film": {"type": "hdrfilm", "width": 48, "height": 32,
+                                                                        "rfilter": {"type": "gaussian"}}},
+         **{f"shape_{i}": sh for i, sh in enumerate(s.shapes())}}
+    with pytest.raises(ValueError, match="box film"):
+        tl.fit(mi.load_dict(d), np.ones((32, 48, 3)), target_filter="estimate", progress=False)
+
+
+def test_blender_default_filter_estimated_through_the_cli(tmp_path):
+    """A Blackman-Harris 1.5 target (Cycles' default) on the spheres (depth): the lens within max(1%, 3 stderr)
+    and the filter's excess variance over the box (0.0893 px^2) within 3 stderr of the estimate.
+
+    1%, not the suite's 0.5%: at 64x48 the blurred box's shape differs from Blackman-Harris's enough to show.
+    Over fit seeds 0-3 on this target the angle came out -0.87, -0.84, -0.67, -0.62% (-3.1 to -1.4 stderr),
+    against -0.45 to -0.29% with the filter given (seed 2's 64-spp fit aside); the variance 0.0902-0.0918
+    (within 1.5 stderr)."""
+    truth = (6.5, 3.0)
+    kw = dict(width=64, height=48, spp=32)
+    scene = tl.load_scene(example_path("spheres"), **kw, focus_dist=truth[0], defocus_angle=truth[1])
+    target = tl.render(with_target_filter(scene, "blackman-harris:1.5"), spp=1024, seed=7)
+    path = tl.write_exr(tmp_path / "target.exr", target.astype(np.float32), {})
+    out = tmp_path / "r.json"
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "fit_focus.py"), str(example_path("spheres")),
+                        str(path), "-D", "width=64", "-D", "height=48", "-D", "spp=32", "--target-filter", "estimate",
+                        "--precision", "0.01", "--json", str(out), "--quiet"], capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(out.read_text())
+    assert d["status"] == "converged" and d["target_filter"].startswith("blurred-box:")
+    assert "target filter: the box pixel blurred" in r.stdout
+    for v, se, t in ((d["focus_dist"], d["focus_dist_stderr"], truth[0]),
+                     (d["defocus_angle"], d["defocus_angle_stderr"], truth[1])):
+        assert abs(v - t) <= max(0.01 * t, 3 * se), (v, se, t)
+    assert abs(d["target_blur"] - 0.0893) <= 3 * d["target_blur_stderr"], (d["target_blur"], d["target_blur_stderr"])
+    assert {e["fit"] for e in d["history"]} == set(range(len({e["fit"] for e in d["history"]})))
