@@ -83,6 +83,11 @@ def test_bad_init_is_refused(small, init, word):
         tl.fit(small, np.random.default_rng(0).random((24, 32, 3)), init=init, progress=False)
 
 
+def test_an_empty_mask_is_refused(small):
+    with pytest.raises(ValueError, match="mask: selects 0 pixels"):
+        tl.fit(small, np.random.default_rng(0).random((24, 32, 3)), mask=np.zeros((24, 32), bool), progress=False)
+
+
 def test_unknown_solver_is_refused(small):
     with pytest.raises(ValueError, match="solver"):
         tl.fit(small, np.random.default_rng(0).random((24, 32, 3)), solver="adam", progress=False)

@@ -5,11 +5,10 @@ The joint step and its covariance are checked on a synthetic linear problem
 route on a rendered scene with depth, with Blender's default filter, through
 the command line.
 """
+import contextlib
+import io
 import json
 import math
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,9 +19,6 @@ from thinlens.fitting.diagnostics import blur_columns, blur_step, laplacian, spe
 from thinlens.fitting.target_blur import BORDER_PX, _inner, _next_blur, blurred_box
 from thinlens.fitting.config import FitConfig
 from thinlens.scenes import example_path
-
-ROOT = Path(__file__).resolve().parent.parent
-
 
 def smooth_field(rng, h, w, c, k=3):
     """A random image smooth over ~k px (box-blurred white noise), so that its Laplacian is meaningful."""
@@ -114,29 +110,31 @@ def test_estimate_refused_on_a_filtered_film(example):
 
 
 def test_blender_default_filter_estimated_through_the_cli(tmp_path):
-    """A Blackman-Harris 1.5 target (Cycles' default) on the spheres (depth): the lens within max(1%, 3 stderr)
-    and the filter's excess variance over the box (0.0893 px^2) within 3 stderr of the estimate.
+    """A Blackman-Harris 1.5 target (Cycles' default) on the spheres (depth), through the command line: the lens
+    within max(0.5%, 3 stderr), the filter's excess variance over the box (0.0893 px^2) within 3 stderr.
 
-    1%, not the suite's 0.5%: at 64x48 the blurred box's shape differs from Blackman-Harris's enough to show.
-    Over fit seeds 0-3 on this target the angle came out -0.87, -0.84, -0.67, -0.62% (-3.1 to -1.4 stderr),
-    against -0.45 to -0.29% with the filter given (seed 2's 64-spp fit aside); the variance 0.0902-0.0918
-    (within 1.5 stderr)."""
+    No precision goal (one final stage at the scene's spp: the test's cost). Over fit seeds 0-3 on this target
+    the errors were -2.1 to +0.4 stderr, the variance 0.085-0.101 (within 1.5 stderr). With the goal at 1%
+    the stderrs shrink to where the blurred box's shape residue shows: the angle -0.6 to -0.9% (to -3.1
+    stderr) against -0.3 to -0.45% with the filter given (docs/results.md has it at full size)."""
     truth = (6.5, 3.0)
     kw = dict(width=64, height=48, spp=32)
     scene = tl.load_scene(example_path("spheres"), **kw, focus_dist=truth[0], defocus_angle=truth[1])
     target = tl.render(with_target_filter(scene, "blackman-harris:1.5"), spp=1024, seed=7)
     path = tl.write_exr(tmp_path / "target.exr", target.astype(np.float32), {})
     out = tmp_path / "r.json"
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "fit_focus.py"), str(example_path("spheres")),
-                        str(path), "-D", "width=64", "-D", "height=48", "-D", "spp=32", "--target-filter", "estimate",
-                        "--precision", "0.01", "--json", str(out), "--quiet"], capture_output=True, text=True,
-                       timeout=900)
-    assert r.returncode == 0, r.stderr
+    from thinlens.cli import run as cli_run
+    from thinlens.commands.fit import main  # in-process: the same entry point as scripts/fit_focus.py
+    with contextlib.redirect_stdout(io.StringIO()) as stdout:
+        rc = cli_run(main, [str(example_path("spheres")), str(path), "-D", "width=64", "-D", "height=48",
+                            "-D", "spp=32", "--target-filter", "estimate", "--precision", "0", "--json", str(out),
+                            "--quiet"])
+    assert rc == 0
     d = json.loads(out.read_text())
     assert d["status"] == "converged" and d["target_filter"].startswith("blurred-box:")
-    assert "target filter: the box pixel blurred" in r.stdout
+    assert "target filter: the box pixel blurred" in stdout.getvalue()
     for v, se, t in ((d["focus_dist"], d["focus_dist_stderr"], truth[0]),
                      (d["defocus_angle"], d["defocus_angle_stderr"], truth[1])):
-        assert abs(v - t) <= max(0.01 * t, 3 * se), (v, se, t)
+        assert abs(v - t) <= max(0.005 * t, 3 * se), (v, se, t)
     assert abs(d["target_blur"] - 0.0893) <= 3 * d["target_blur_stderr"], (d["target_blur"], d["target_blur_stderr"])
     assert {e["fit"] for e in d["history"]} == set(range(len({e["fit"] for e in d["history"]})))
