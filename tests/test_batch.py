@@ -83,6 +83,15 @@ def test_bad_engine_settings_are_refused(tmp_path):
         EngineConfig(max_retries=-1)
 
 
+def test_bad_target_filter_is_refused_before_ray_starts(tmp_path, targets, capsys):
+    from thinlens.batch.cli import main
+    m = tmp_path / "m.jsonl"
+    m.write_text("".join(json.dumps(j.to_dict()) + "\n" for j in three_jobs(targets)))
+    assert main([str(m), "--out", str(tmp_path / "out"), "--target-filter", "sinc", "--quiet"]) == 2
+    assert "unknown filter 'sinc'" in capsys.readouterr().err
+    assert not ray.is_initialized()
+
+
 def test_bad_fit_option_is_refused_before_ray_starts(tmp_path, targets):
     with pytest.raises(ValueError, match="fit option 'spps'"):
         fit_many(three_jobs(targets), tmp_path, spps=16, progress=False)
