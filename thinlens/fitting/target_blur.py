@@ -148,8 +148,10 @@ def _combine(fits, settled, config) -> FitResult:
     d = step.step
     if s > 0 and s + d[2] < 0:  # s >= 0: the step stops at the box
         d = d * (s / -d[2])
-    if s > 0 or d[2] <= 0:  # at the box with a positive step under the evidence: the box fit stands
-        out.focus_dist, out.defocus_angle = result.focus_dist + float(d[0]), result.defocus_angle + float(d[1])
+    f, a = result.focus_dist + float(d[0]), result.defocus_angle + float(d[1])
+    # at the box with a positive step under the evidence the box fit stands; a step off the lens' range is not taken
+    if (s > 0 or d[2] <= 0) and f > 0 and 0 < a < 180:
+        out.focus_dist, out.defocus_angle = f, a
     est = s + float(d[2])
     out.target_blur, out.target_blur_stderr = est, float(step.stderr)
     out.message += (f"; the target's pixel filter estimated over {len(fits)} fits: the box blurred by a "
