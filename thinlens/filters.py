@@ -127,6 +127,9 @@ class PixelFilter:
        * - ``radius``
          - px
          - half-width of the support: k(x) = 0 for |x| > radius
+       * - ``variance``
+         - px²
+         - the 1D kernel's second moment, ∫ x² k / ∫ k (1/12 for the box)
     """
 
     kind: str
@@ -135,6 +138,7 @@ class PixelFilter:
     table: np.ndarray = field(repr=False, compare=False)  # (TABLE_SIZE + 1,) inverse CDF of |k|, px
     integral: float = field(repr=False, compare=False)     # ∫ k over the support (1D)
     abs_integral: float = field(repr=False, compare=False)  # ∫ |k|
+    variance: float = field(repr=False, compare=False)      # ∫ x² k / ∫ k, px² (1/12 for the box; < 0 possible)
 
     @property
     def spec(self) -> str:
@@ -240,7 +244,7 @@ def parse(spec) -> PixelFilter:
 @functools.lru_cache(maxsize=64)
 def _build(kind, param, radius) -> PixelFilter:
     """The filter with its inverse-CDF table (built once per filter: every sensor, mosaic ones too, parses its spec)."""
-    proto = PixelFilter(kind, float(param), float(radius), np.zeros(0), 1.0, 1.0)
+    proto = PixelFilter(kind, float(param), float(radius), np.zeros(0), 1.0, 1.0, 0.0)
     x = (np.arange(_FINE) + 0.5) / _FINE * (2 * radius) - radius
     k = proto.kernel(x)
     dx = 2 * radius / _FINE
@@ -251,7 +255,8 @@ def _build(kind, param, radius) -> PixelFilter:
     cdf /= cdf[-1]
     edges = np.linspace(-radius, radius, _FINE + 1)
     table = np.interp(np.linspace(0.0, 1.0, TABLE_SIZE + 1), cdf, edges)
-    return PixelFilter(kind, float(param), float(radius), table, integral, abs_integral)
+    variance = float(np.sum(k * x * x) * dx) / integral
+    return PixelFilter(kind, float(param), float(radius), table, integral, abs_integral, variance)
 
 
 # --------------------------------------------------------------------------

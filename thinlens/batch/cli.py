@@ -59,9 +59,8 @@ def _main(argv=None) -> int:
     engine = EngineConfig(address=args.address, workers=args.workers, cpus_per_worker=args.cpus_per_worker,
                           threads_per_worker=args.threads, max_retries=args.max_retries,
                           log_to_driver=args.worker_logs, working_dir=args.working_dir)
-    if args.target_filter not in (None, "estimate"):
-        from ..filters import parse
-        parse(args.target_filter)  # a bad spec is bad input, before Ray starts
+    from ..fitting.target_blur import check_target_filter
+    check_target_filter(args.target_filter)  # a bad spec is bad input, before Ray starts
     fit_kwargs = {k: v for k, v in dict(spp=args.spp, solver=args.solver, seed=args.seed, exposure=args.exposure,
                                         precision=_precision(args.precision), target_filter=args.target_filter).items()
                   if v is not None}

@@ -81,6 +81,7 @@ def main(argv=None):
     import thinlens as tl
     from thinlens.fitting import EXPOSURES, SOLVERS
     from thinlens.fitting.checks import _check_init
+    from thinlens.fitting.target_blur import check_target_filter
     if args.solver not in SOLVERS:
         raise UsageError(f"--solver: unknown value {args.solver!r}; expected one of {', '.join(SOLVERS)}")
     if args.exposure not in EXPOSURES:
@@ -92,9 +93,7 @@ def main(argv=None):
         raise UsageError(f"--precision must be in [0, 1) (a relative stderr), got {args.precision}")
     if args.max_spp is not None and args.max_spp < (args.spp or 2):
         raise UsageError(f"--max-spp must be >= --spp, got {args.max_spp}")
-    if args.target_filter not in (None, "estimate"):
-        from thinlens.filters import parse
-        parse(args.target_filter)
+    check_target_filter(args.target_filter)
     target = tl.read_image(args.target)
     scene = tl.load_scene(args.scene, **parse_defines(args.defines))
     kw = {} if not args.no_edges else {"edges": False}

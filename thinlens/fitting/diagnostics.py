@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scene import _max_blur_px
-from .uncertainty import _cluster_sums, covariance_of_pair
+from .uncertainty import _cluster_sums, _pair_halves, covariance_of_pair
 
 
 def laplacian(img: np.ndarray) -> np.ndarray:
@@ -143,9 +143,8 @@ def blur_step(J3a, J3b, ra, rb, step=None, jackknife=True) -> BlurStep:
     columns and g the estimating function carried to the estimate to first
     order; the covariance is the same cluster jackknife as the lens-only one.
     """
-    g = np.einsum("hwck,hwc->k", J3b, ra) + np.einsum("hwck,hwc->k", J3a, rb)
-    A = np.einsum("hwck,hwcl->kl", J3a, J3b)
-    A = A + A.T
+    gram, ba, ab = _pair_halves(J3a, J3b, ra, rb)
+    g, A = (ba + ab).sum(axis=(0, 1)), 2.0 * gram
     at = np.zeros(3) if step is None else np.append(np.asarray(step, dtype=np.float64), 0.0)
     with np.errstate(all="ignore"):
         d = -np.linalg.lstsq(A, g + A @ at, rcond=1e-12)[0]
@@ -162,9 +161,9 @@ def blur_step(J3a, J3b, ra, rb, step=None, jackknife=True) -> BlurStep:
     return BlurStep(step=d, stderr=se, covariance=cov, gram=gram, separable=max(0.0, separable))
 
 
-def _blur_warning(run, level, gain, warnings, limit):
+def _blur_warning(run, level, warnings, limit):
     """:func:`blur_misfit` of the last pair evaluation, with a warning beyond ``limit`` standard errors. Returns z."""
-    imgs = np.asarray(run.last[2], dtype=np.float64) * gain
+    imgs = run.pair_images(level)
     z, s2 = blur_misfit(*run._pair(level), imgs[0], imgs[1], level.weight)
     if abs(z) <= limit:
         return z

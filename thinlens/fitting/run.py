@@ -47,13 +47,17 @@ class Run:
                                              gain=level.gain(self.last[2]))
         return self._last_arrays
 
+    def pair_images(self, level: Level) -> np.ndarray:
+        """The latest call's two renders (2, H, W, C), float64, with the exposure (:meth:`Level.gain`) applied."""
+        return np.asarray(self.last[2], dtype=np.float64) * level.gain(self.last[2])
+
     def blur_pair(self, level: Level):
         """:meth:`_pair` with the target's blur a third column (:func:`blur_columns`), built once per call."""
         arrays = self._pair(level)
         if arrays is None:
             return None
         if self._last_blur is None:
-            imgs = np.asarray(self.last[2], dtype=np.float64) * level.gain(self.last[2])
+            imgs = self.pair_images(level)
             self._last_blur = (*blur_columns(arrays[0], arrays[1], imgs[0], imgs[1], level.weight), *arrays[2:])
         return self._last_blur
 
@@ -61,18 +65,13 @@ class Run:
         """The lens ``at`` minus the latest call's: where the one-step estimate lies from the evaluated lens."""
         return np.asarray(at, dtype=np.float64) - np.asarray(self.last[1], dtype=np.float64)
 
-    def pair_covariance(self, level: Level, at, blur=False):
+    def pair_covariance(self, level: Level, at):
         """:func:`covariance_pair` of the latest call if it was a pair with Jacobians (else None), at the lens ``at``.
 
         ``at`` (focus_dist, defocus_angle): where the covariance is for -- the
         one-step estimate lies a Newton step from the evaluated lens, and the
         estimating function's cluster terms are carried there to first order.
-        ``blur``: with the target's blur a third parameter (:meth:`blur_step`:
-        at the joint estimate); the lens' 2x2 block.
         """
-        if blur:
-            bs = self.blur_step(level, at)
-            return None if bs is None else (bs.covariance[:2, :2], bs.gram[:2, :2])
         arrays = self._pair(level)
         if arrays is None:
             return None
@@ -83,7 +82,7 @@ class Run:
         arrays = self.blur_pair(level)
         if arrays is None:
             return None
-        imgs = np.asarray(self.last[2], dtype=np.float64) * level.gain(self.last[2])
+        imgs = self.pair_images(level)
         return shape_misfit(*arrays, imgs[0], imgs[1], level.weight)
 
     def blur_step(self, level: Level, at):

@@ -226,11 +226,11 @@ def _final(full, z, stages, p: _Problem, run):
             return z, ok, msg, spp
         lens = np.array(stages.coords.to_lens_np(z))
         lens_only = run.pair_covariance(full, at=lens)
-        total = run.pair_covariance(full, at=lens, blur=True) if stages.blur else lens_only
         noise = run.noise_covariance(full)
-        if total is None or noise is None:
+        if lens_only is None or noise is None:
             return z, ok, msg, spp
-        var, mc = np.diag(total[0]), np.clip(np.diag(noise), 0, None)
+        total = run.blur_step(full, at=lens).covariance[:2, :2] if stages.blur else lens_only[0]
+        var, mc = np.diag(total), np.clip(np.diag(noise), 0, None)
         goal = (0.9 * cfg.precision * lens) ** 2
         short = var > (cfg.precision * lens) ** 2
         if not np.any(short) or not np.all(np.isfinite(var)):
@@ -278,7 +278,7 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) 
         gram = np.einsum("hwck,hwcl->kl", jac * p.weight[..., None], jac2 * p.weight[..., None])
         gram = 0.5 * (gram + gram.T)
     se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
-    blur_z = _blur_warning(run, full, gain, p.warnings, p.config.blur_z) if paired else None  # needs the final pair
+    blur_z = _blur_warning(run, full, p.warnings, p.config.blur_z) if paired else None  # needs the final pair
     shape_z = run.filter_shape_z(full) if step is not None else None
     return dict(cov=cov, gram=gram, se=se, gain=gain, paired=paired, blur_z=blur_z, blur_step=step, shape_z=shape_z)
 

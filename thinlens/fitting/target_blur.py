@@ -38,6 +38,7 @@ import math
 import numpy as np
 
 from ..camera import with_target_filter
+from ..filters import parse
 from .config import FitConfig
 from .result import FitResult
 
@@ -54,6 +55,14 @@ BORDER_PX = 3
 #: Under this part of the blur direction's information left by the lens directions, the filter's blur
 #: and defocus are (nearly) the same image change: a single depth.
 SEPARABLE_MIN = 0.02
+
+
+def check_target_filter(spec):
+    """``spec`` as :func:`thinlens.fit`'s ``target_filter`` takes it -- None, :data:`ESTIMATE` or a
+    :mod:`thinlens.filters` spec -- or ValueError naming it (for callers that check before any work)."""
+    if spec is not None and spec != ESTIMATE:
+        parse(spec)
+    return spec
 
 
 def blurred_box(s: float) -> str:
