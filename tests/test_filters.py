@@ -118,15 +118,17 @@ def test_offsets_follow_the_kernel(spec):
 @pytest.mark.parametrize("stddev", [0.05, 0.3, 1.0])
 def test_blurred_box_is_box_convolved_with_gaussian(stddev):
     """The fit's unknown-filter model: variance 1/12 + S^2 (to 1e-3: the support ends at 1/2 + 4 S, which
-    leaves out 3e-4 of a Gaussian's variance); the box convolved with the Gaussian numerically."""
+    leaves out 3e-4 of a Gaussian's variance); the box convolved with the Gaussian numerically, to 5e-4 of the
+    peak (measured 1.6e-5 to 1.0e-4: the box's edges on the 40001-point grid, an error of about one step)."""
     pf = F.parse(f"blurred-box:{stddev}")
+    assert pf.variance == pytest.approx(1 / 12 + stddev ** 2, rel=1e-3)
+    assert F.parse("box").variance == pytest.approx(1 / 12, rel=1e-9)
     x = np.linspace(-pf.radius, pf.radius, 40001)
     k = pf.kernel(x) / pf.integral
-    assert float(np.sum(k * x * x) / np.sum(k)) == pytest.approx(1 / 12 + stddev ** 2, rel=1e-3)
     dx = x[1] - x[0]
     gauss = np.exp(-0.5 * (x / stddev) ** 2) / (math.sqrt(2 * math.pi) * stddev)
     conv = np.convolve((np.abs(x) <= 0.5).astype(float), gauss, mode="same") * dx
-    assert np.max(np.abs(conv - k)) < 2e-3 * k.max()
+    assert np.max(np.abs(conv - k)) < 5e-4 * k.max()
 
 
 def test_blackman_harris_is_cycles():

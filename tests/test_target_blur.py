@@ -15,10 +15,12 @@ import pytest
 
 import thinlens as tl
 from thinlens.camera import with_target_filter
-from thinlens.fitting.diagnostics import blur_columns, blur_step, laplacian, spectral_laplacian
-from thinlens.fitting.target_blur import BORDER_PX, _inner, _next_blur, blurred_box
+from thinlens.filters import parse
 from thinlens.fitting.config import FitConfig
+from thinlens.fitting.diagnostics import blur_columns, blur_step, laplacian, spectral_laplacian
+from thinlens.fitting.target_blur import BORDER_PX, _inner, _next_blur, blurred_box, check_target_filter
 from thinlens.scenes import example_path
+
 
 def smooth_field(rng, h, w, c, k=3):
     """A random image smooth over ~k px (box-blurred white noise), so that its Laplacian is meaningful."""
@@ -92,6 +94,13 @@ def test_next_blur_secant_and_evidence():
     assert blurred_box(0.0) == "box" and blurred_box(0.04) == "blurred-box:0.2"
 
 
+def test_check_target_filter():
+    assert check_target_filter(None) is None and check_target_filter("estimate") == "estimate"
+    assert check_target_filter("blackman-harris:1.5") == "blackman-harris:1.5"
+    with pytest.raises(ValueError, match="unknown filter 'sinc'"):
+        check_target_filter("sinc")
+
+
 def test_border_left_out():
     m = _inner(np.zeros((24, 32, 3)), None)
     assert m.sum() == (24 - 2 * BORDER_PX) * (32 - 2 * BORDER_PX) and not m[0].any() and m[BORDER_PX, BORDER_PX]
@@ -111,7 +120,8 @@ def test_estimate_refused_on_a_filtered_film(example):
 
 def test_blender_default_filter_estimated_through_the_cli(tmp_path):
     """A Blackman-Harris 1.5 target (Cycles' default) on the spheres (depth), through the command line: the lens
-    within max(0.5%, 3 stderr), the filter's excess variance over the box (0.0893 px^2) within 3 stderr.
+    within max(0.5%, 3 stderr), the filter's excess variance over the box (0.0893 px^2) within 3 stderr, and a
+    history that starts with the box fit and ends with the filter it reports.
 
     No precision goal (one final stage at the scene's spp: the test's cost). Over fit seeds 0-3 on this target
     the errors were -2.1 to +0.4 stderr, the variance 0.085-0.101 (within 1.5 stderr). With the goal at 1%
@@ -136,5 +146,8 @@ def test_blender_default_filter_estimated_through_the_cli(tmp_path):
     for v, se, t in ((d["focus_dist"], d["focus_dist_stderr"], truth[0]),
                      (d["defocus_angle"], d["defocus_angle_stderr"], truth[1])):
         assert abs(v - t) <= max(0.005 * t, 3 * se), (v, se, t)
-    assert abs(d["target_blur"] - 0.0893) <= 3 * d["target_blur_stderr"], (d["target_blur"], d["target_blur_stderr"])
-    assert {e["fit"] for e in d["history"]} == set(range(len({e["fit"] for e in d["history"]})))
+    excess = parse("blackman-harris:1.5").variance - parse("box").variance
+    assert abs(d["target_blur"] - excess) <= 3 * d["target_blur_stderr"], (d["target_blur"], d["target_blur_stderr"])
+    fits = sorted({(e["fit"], e["target_filter"]) for e in d["history"]})
+    assert [k for k, _ in fits] == list(range(len(fits))) and len(fits) >= 2
+    assert fits[0][1] == "box" and fits[-1][1] == d["target_filter"]

@@ -48,19 +48,16 @@ def target_with(scene, rfilter, spec, spp, seed):
 
 
 def _warned(result) -> bool:
-    """Whether the fit warned that its lens is biased by the target's filter (the score tests)."""
-    return any(w.startswith(("target_filter: the target's kernel", "blur:")) for w in result.warnings)
+    """Whether the fit warned that its lens is biased by the target's filter: a score test beyond FitConfig.blur_z."""
+    from thinlens import FitConfig
+    limit = FitConfig().blur_z
+    return any(z is not None and abs(z) > limit for z in (result.blur_z, result.filter_shape_z))
 
 
 def excess_variance(spec) -> float:
     """Var k - 1/12 (px^2) of the filter ``spec``'s 1D kernel: what the estimate route should find."""
-    import numpy as np
-
     from thinlens.filters import parse
-    pf = parse(spec)
-    x = np.linspace(-pf.radius, pf.radius, 200001)
-    k = pf.kernel(x)
-    return float((k * x * x).sum() / k.sum()) - 1.0 / 12.0
+    return parse(spec).variance - parse("box").variance
 
 
 def main(argv=None):
