@@ -66,7 +66,7 @@ def measured():
         edge_spp = E.edge_spp(SPP)
         for s in range(SEEDS):
             fd.append(V.projections(V.fd_jacobian(twin, seed=s, spp=SPP, **lens), maps))
-            _, j_int = tl.jacobian(sc, spp=SPP, seed=s, edges=False, **lens)
+            _, j_int = tl.jacobian(sc, spp=SPP, seed=s, edges=False, **lens, method="ad")
             b = E.boundary_jacobian(sc, spp=edge_spp, seed=s)
             interior.append(V.projections(j_int, maps))
             full.append(V.projections(j_int + b, maps))
@@ -109,7 +109,7 @@ def test_jacobian_edges_hook(measured, name):
     """render.jacobian(edges=True) is the interior term plus boundary_jacobian at the default budget."""
     m = measured[name]
     s = m["seed0"]
-    _, j = tl.jacobian(m["sc"], spp=SPP, seed=s, **m["lens"])
+    _, j = tl.jacobian(m["sc"], spp=SPP, seed=s, **m["lens"], method="ad")
     expect = m["j_int0"] + m["b0"]
     assert np.allclose(j, expect, atol=1e-5 * max(1.0, float(np.abs(expect).max())))
     assert np.abs(m["b0"]).sum() > 0
@@ -150,7 +150,7 @@ def _full_vs_fd(scene_obj, lens, seeds=6, spp=256):
     fd, full = [], []
     for s in range(seeds):
         fd.append(V.projections(V.fd_jacobian(twin, seed=s, spp=spp, **lens), maps))
-        full.append(V.projections(tl.jacobian(sc, spp=spp, seed=s, **lens)[1], maps))
+        full.append(V.projections(tl.jacobian(sc, spp=spp, seed=s, **lens, method="ad")[1], maps))
     return _compare(np.array(full), np.array(fd))
 
 
@@ -258,7 +258,7 @@ def test_untraced_shape_is_warned_not_refused(tmp_path):
     full = tl.load_scene(mi.load_dict(_sky_scene({"s": sphere, **extra}, spp=16, camera="dr_thinlens")), **lens)
     alone = tl.load_scene(mi.load_dict(_sky_scene({"s": sphere}, spp=16, camera="dr_thinlens")), **lens)
     with pytest.warns(E.EdgeFallbackWarning) as rec:
-        img, jac = tl.jacobian(full, spp=16, seed=2, **lens)
+        img, jac = tl.jacobian(full, spp=16, seed=2, **lens, method="ad")
     msgs = [str(w.message) for w in rec if issubclass(w.category, E.EdgeFallbackWarning)]
     assert len(msgs) == 1 and "LinearCurve 'crv'" in msgs[0] and "Instance 'inst'" in msgs[0], msgs
     assert np.all(np.isfinite(jac)) and np.abs(jac).max() > 0
@@ -302,7 +302,7 @@ def test_area_lit_interior_is_finite():
     import mitsuba as mi
     sc = tl.load_scene(mi.load_dict(_cornell(W, H, 16)))
     for f, a, seed in ((2.6, 4.0, 0), (2.6, 4.0, 1), (1.0, 12.0, 2), (6.0, 0.5, 3)):
-        img, jac = tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=16, seed=seed)
+        img, jac = tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=16, seed=seed, method="ad")
         assert np.all(np.isfinite(jac)) and img.max() > 5.0  # the light (radiance 15) in view; walls stay under 2
         assert np.abs(img - tl.render(sc, focus_dist=f, defocus_angle=a, spp=16, seed=seed)).max() < 1e-3
     b = E.boundary_jacobian(sc, spp=2, seed=0, focus_dist=2.6, defocus_angle=4.0)
@@ -369,7 +369,7 @@ def test_smooth_mesh_has_no_crease_term(tmp_path):
     pin = tl.render(smooth, focus_dist=5.5, defocus_angle=0.0, spp=16)
     inside = binary_erosion(np.abs(pin - sky).max(-1) > 1e-4, iterations=3)
     assert inside.sum() > 50
-    _, jac = tl.jacobian(smooth, spp=16, seed=1, **lens)
+    _, jac = tl.jacobian(smooth, spp=16, seed=1, **lens, method="ad")
     assert np.all(np.isfinite(jac))
     b_smooth = E.boundary_jacobian(smooth, spp=8, seed=1)
     b_flat = E.boundary_jacobian(flat, spp=8, seed=1)

@@ -18,8 +18,8 @@ def test_render_shape_dtype_and_determinism(example):
     assert not np.array_equal(a, tl.render(s, seed=6))
 
 
-def test_jacobian_matches_central_differences(example):
-    """Interior derivatives on the tilted plane (no occlusion edges) against CRN finite differences.
+def test_ad_jacobian_matches_central_differences(example):
+    """method="ad": interior derivatives on the tilted plane (no occlusion edges) against CRN finite differences.
 
     With common random numbers the FD of the same estimator differs from its exact
     derivative only by truncation, which bilinear texture kinks make O(sqrt(h)) here.
@@ -31,7 +31,7 @@ def test_jacobian_matches_central_differences(example):
     f0, a0 = 4.0, 3.0
     R = lambda f, a, seed: tl.render(s, focus_dist=f, defocus_angle=a, seed=seed).astype(np.float64)
     for seed in (0, 1):
-        img, J = tl.jacobian(s, focus_dist=f0, defocus_angle=a0, seed=seed)
+        img, J = tl.jacobian(s, focus_dist=f0, defocus_angle=a0, seed=seed, method="ad")
         assert J.shape == (H, W, 3, 2)
         for k, (x0, step) in enumerate([(f0, 1e-3 * f0), (a0, 1e-3 * a0)]):
             def fd(h):

@@ -17,7 +17,7 @@ import mitsuba as mi
 import numpy as np
 from tqdm import tqdm
 
-from . import backend, camera, edges as _edges, filters, lensterms
+from . import backend, camera, edges as _edges, filters, flow as _flow, lensterms
 from .camera import film_size, get_lens, is_dr_thinlens, pixel_format, sampler_seed, sensor_of, set_lens
 from .mosaic import format_offsets
 from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist
@@ -360,12 +360,38 @@ def _push_tangents(trace, variables, integrator):
     return out, grads
 
 
-def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None, edges: bool = True):
-    """Image and its lens Jacobian by Dr.Jit forward-mode AD.
+#: Lens Jacobian estimators of :func:`jacobian`.
+METHODS = ("flow", "ad")
+
+
+def flow_applies(scene, integrator=None) -> bool:
+    """Whether :func:`jacobian`'s ``flow`` estimator can stand for this scene's images: an RGB variant, a
+    ray-sampling integrator and an ``hdrfilm`` whose own rfilter is a box (a ``dr_thinlens`` pixel_filter is
+    fine: it is the sensor's)."""
+    s = sensor_of(scene)
+    film, integ = s.film(), integrator or scene.integrator()
+    rf = film.rfilter()
+    return (not mi.is_spectral and isinstance(integ, mi.SamplingIntegrator) and film.class_name() == "HDRFilm"
+            and rf.class_name() == "BoxFilter" and rf.radius() <= 0.5 + 1e-6 and film.base_channels_count() == 3)
+
+
+def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None, method: str = "flow",
+             edges: bool = True):
+    """Image and its lens Jacobian.
 
     Returns ``(image, jac)``: image (H, W, C) float32, jac (H, W, C, 2) with
     ∂image/∂focus_dist (per world unit) and ∂image/∂defocus_angle (per degree).
 
+    ``method="flow"`` (default): :func:`thinlens.flow.flow_jacobian`, the lens
+    change as a flow of the sensor's sample space -- radiance values on the
+    lens rim and the pixel filter's gradient, no derivative of the integrand,
+    so every edge (silhouettes, shadows, texture and shading jumps) of every
+    shape under any ray-sampling integrator is in it, in any variant (AD or
+    not). About four primal paths a sample. Scenes it cannot stand for (see
+    :func:`flow_applies`: a film whose own rfilter splats, a spectral variant,
+    a light tracer) take ``"ad"``.
+
+    ``method="ad"``: Dr.Jit's forward-mode AD plus the edge term, as follows.
     Two terms. The interior term (how each ray's hit point moves, film and lens
     samples held fixed) comes from Dr.Jit's forward-mode AD; it needs an AD
     variant and an integrator that carries camera derivatives (``direct``,
@@ -382,10 +408,16 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     image is render()'s for the same seed up to float summation order. Other
     films go through ``integrator.render`` (slower: one kernel per tangent).
     """
-    if not backend.is_ad_variant():
-        raise ValueError(f"jacobian needs an AD variant (llvm_ad_rgb, cuda_ad_rgb), not {mi.variant()!r}")
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
     s = set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
     integ = integrator or scene.integrator()
+    if method == "flow" and edges and flow_applies(scene, integ):
+        out, jac = _flow.flow_jacobian(scene, s, integ, _check_spp(spp) or s.sampler().sample_count(), int(seed))
+        _check_finite(out, jac, focus_dist, defocus_angle)
+        return out, jac
+    if not backend.is_ad_variant():
+        raise ValueError(f"jacobian(method='ad'): needs an AD variant (llvm_ad_rgb, cuda_ad_rgb), not {mi.variant()!r}")
     if isinstance(integ, mi.ad.integrators.common.ADIntegrator):
         raise ValueError(f"integrator {integ.class_name()}: Mitsuba's PRB-family integrators detach the "
                          "primary ray, so they carry no camera derivatives; use 'direct' or 'path'")
@@ -453,11 +485,15 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
                           "validated against finite differences (one of 4 pixel-level projections was 3.3 se "
                           "off on spheres.xml)", stacklevel=2)
         jac = jac + _edges.boundary_jacobian(scene, s, spp=_edges.edge_spp(n_spp), seed=int(seed), integrator=integ)
+    _check_finite(out, jac, focus_dist, defocus_angle)
+    return out, jac
+
+
+def _check_finite(out, jac, focus_dist, defocus_angle):
     if not (np.all(np.isfinite(out)) and np.all(np.isfinite(jac))):
         raise RenderError(f"jacobian at lens (focus_dist={float(focus_dist):.6g}, defocus_angle="
                           f"{float(defocus_angle):.6g}) produced {np.count_nonzero(~np.isfinite(out))} non-finite "
                           f"pixels and {np.count_nonzero(~np.isfinite(jac))} non-finite derivatives")
-    return out, jac
 
 
 def render_progressive(scene, *, focus_dist=None, defocus_angle=None, spp=None, seed=0, chunk=64,

@@ -385,7 +385,17 @@ class DrThinLensSensor(mi.Sensor):
         wavelengths, wav_weight = self.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), sample1, active)
         position, focus_dist, radius = self.lens_at(sample2)
         position, weight = self.filter_position(position)
-        lens_p = self.defocus_disk_sample(sample3, radius)
+        lens_u = mi.Point2f(0.0) if self.is_pinhole else self._disk(sample3)
+        ray = self.lens_ray(position, lens_u, time, wavelengths, focus_dist, radius)
+        return ray, _weighted(wav_weight, weight)
+
+    def lens_ray(self, position, lens_u, time, wavelengths, focus_dist=None, radius=None):
+        """The ray differential from unit-disk point ``lens_u`` (scaled by the defocus radius) through the
+        focal-plane point of film position ``position`` in [0, 1]^2, with the rays through the points one pixel
+        right and below from the same lens point (as the built-in). ``focus_dist``/``radius``: the sensor's."""
+        radius = self.defocus_radius if radius is None else radius
+        focus_dist = self.focus_dist if focus_dist is None else focus_dist
+        lens_p = mi.Point3f(radius * lens_u.x, radius * lens_u.y, 0.0)
         near_p = self.near_point(position)
         scale = focus_dist / near_p.z
         focus_p = near_p * scale
@@ -400,7 +410,7 @@ class DrThinLensSensor(mi.Sensor):
         ray.d_x = self.to_world @ dr.normalize(mi.Vector3f(focus_px - lens_p))
         ray.d_y = self.to_world @ dr.normalize(mi.Vector3f(focus_py - lens_p))
         ray.has_differentials = True
-        return ray, _weighted(wav_weight, weight)
+        return ray
 
     # ------------------------------------------------------------------
     # World point -> lens point and film position

@@ -52,8 +52,23 @@ def _sky_envmap(w: int = 64, h: int = 32):
     return {"type": "envmap", "bitmap": mi.Bitmap(sky)}
 
 
+def _write_ply(path, p, nrm, faces):
+    """Vertices p (n, 3) with normals nrm (or None: flat shading) and triangles faces (m, 3), as a binary PLY."""
+    p = np.asarray(p, np.float32)
+    cols = p if nrm is None else np.concatenate([p, np.asarray(nrm, np.float32)], axis=1)
+    props = "".join(f"property float {k}\n" for k in ("x", "y", "z", "nx", "ny", "nz")[:cols.shape[1]])
+    tri = np.zeros(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
+    tri["n"], tri["v"] = 3, faces
+    with open(path, "wb") as fh:
+        fh.write(f"ply\nformat binary_little_endian 1.0\nelement vertex {len(p)}\n{props}"
+                 f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n".encode())
+        fh.write(cols.astype("<f4").tobytes())
+        fh.write(tri.tobytes())
+    return str(path)
+
+
 def _torus_ply(path, R=0.6, r=0.25, n=48, m=24):
-    """A smooth-shaded torus (vertex normals) as a binary-free ASCII PLY."""
+    """A smooth-shaded torus (vertex normals) as a PLY."""
     i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
     a, b = 2 * np.pi * i / n, 2 * np.pi * j / m
     p = np.stack([(R + r * np.cos(b)) * np.cos(a), r * np.sin(b), (R + r * np.cos(b)) * np.sin(a)], -1).reshape(-1, 3)
@@ -61,15 +76,50 @@ def _torus_ply(path, R=0.6, r=0.25, n=48, m=24):
     idx = lambda ii, jj: (ii % n) * m + (jj % m)  # noqa: E731
     faces = [(idx(ii, jj), idx(ii + 1, jj), idx(ii + 1, jj + 1)) for ii in range(n) for jj in range(m)]
     faces += [(idx(ii, jj), idx(ii + 1, jj + 1), idx(ii, jj + 1)) for ii in range(n) for jj in range(m)]
-    with open(path, "w") as fh:
-        fh.write(f"ply\nformat ascii 1.0\nelement vertex {len(p)}\nproperty float x\nproperty float y\n"
-                 f"property float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
-                 f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
-        for q, nn in zip(p, nrm):
-            fh.write(f"{q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {nn[0]:.6f} {nn[1]:.6f} {nn[2]:.6f}\n")
-        for f in faces:
-            fh.write(f"3 {f[0]} {f[1]} {f[2]}\n")
-    return str(path)
+    return _write_ply(path, p, nrm, np.array(faces))
+
+
+def _icosphere_ply(path, level=5):
+    """A unit icosphere of 20 * 4^level triangles, smooth-shaded, as a PLY (level 5: 20480 triangles)."""
+    g = (1 + 5 ** 0.5) / 2
+    v = [(-1, g, 0), (1, g, 0), (-1, -g, 0), (1, -g, 0), (0, -1, g), (0, 1, g), (0, -1, -g), (0, 1, -g),
+         (g, 0, -1), (g, 0, 1), (-g, 0, -1), (-g, 0, 1)]
+    f = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6),
+         (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10),
+         (8, 6, 7), (9, 8, 1)]
+    verts = [np.array(x, float) / np.linalg.norm(x) for x in v]
+    for _ in range(level):
+        mid, out = {}, []
+
+        def m(a, b):
+            key = (min(a, b), max(a, b))
+            if key not in mid:
+                c = verts[a] + verts[b]
+                verts.append(c / np.linalg.norm(c))
+                mid[key] = len(verts) - 1
+            return mid[key]
+        for a, b, c in f:
+            ab, bc, ca = m(a, b), m(b, c), m(c, a)
+            out += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+        f = out
+    p = np.array(verts)
+    return _write_ply(path, p, p, np.array(f))
+
+
+def _grid_ply(path, n=250, seed=0, height=0.05):
+    """A bumpy ground of 2 n^2 triangles over [-1, 1]^2 (y up), smooth-shaded, as a PLY (n = 250: 125k)."""
+    x, z = np.meshgrid(np.linspace(-1, 1, n + 1), np.linspace(-1, 1, n + 1), indexing="ij")
+    rng = np.random.default_rng(seed)
+    y = sum(height / (k + 1) * np.sin(2 * np.pi * (k + 1) * (x * rng.normal() + z * rng.normal()) + rng.random() * 6)
+            for k in range(4))
+    p = np.stack([x, y, z], -1).reshape(-1, 3)
+    gx, gz = np.gradient(y, x[:, 0], z[0], edge_order=2)
+    nrm = np.stack([-gx, np.ones_like(y), -gz], -1).reshape(-1, 3)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a, b, c, d = i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1, i * (n + 1) + j + 1
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return _write_ply(path, p, nrm, faces)
 
 
 def garden(w=160, h=120, spp=64, fov=45.0):
@@ -170,6 +220,41 @@ def plane(w=96, h=72, spp=64):
             "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
             "wall": {"type": "rectangle", "bsdf": _diffuse(_texture(12)),
                      "to_world": mi.ScalarTransform4f().translate([0, 0, 4]).rotate([0, 1, 0], 180).scale(3)}}
+
+
+def shadow(w=128, h=96, spp=64):
+    """Hard shadows are the image's only structure: an untextured ground under a point light, with a slatted
+    blind out of view above it and a cube in view; direct lighting, no sky."""
+    T = mi.ScalarTransform4f
+    d = {"type": "scene", "integrator": {"type": "direct"},
+         "sensor": _camera([0, 2.2, -1.5], [0, 0, 3.5], 40.0, w, h, spp),
+         "lamp": {"type": "point", "position": [0.5, 6, 1.5], "intensity": {"type": "rgb", "value": 60.0}},
+         "ground": {"type": "rectangle", "bsdf": _diffuse([0.7, 0.7, 0.7]),
+                    "to_world": T().translate([0, 0, 4]).rotate([1, 0, 0], -90).scale(8)},
+         "cube": {"type": "cube", "to_world": T().translate([-0.8, 0.3, 4.5]).rotate([0, 1, 0], 30).scale(0.3),
+                  "bsdf": _diffuse([0.6, 0.6, 0.6])}}
+    for k in range(5):  # slats above the view: their shadows cross the ground at depths 2..8
+        d[f"slat{k}"] = {"type": "rectangle", "bsdf": _diffuse([0.5, 0.5, 0.5]),
+                         "to_world": T().translate([0.3 * k - 0.6, 4.2, 2.8]).rotate([1, 0, 0], 90).scale([0.06, 2.5, 1])}
+    return d
+
+
+def meshes(w=320, h=240, spp=64, ply_dir=None):
+    """Three smooth icospheres of 20k triangles and a 125k-triangle bumpy ground; path tracing (depth 2) under
+    a sky and a sun."""
+    T = mi.ScalarTransform4f
+    tmp = ply_dir or tempfile.gettempdir()
+    ball, ground = _icosphere_ply(f"{tmp}/thinlens_suite_ico5.ply"), _grid_ply(f"{tmp}/thinlens_suite_grid250.ply")
+    d = {"type": "scene", "integrator": {"type": "path", "max_depth": 2},
+         "sensor": _camera([0, 1.2, -0.5], [0, 0.6, 5], 45.0, w, h, spp),
+         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5, 0.6, 0.8]}},
+         "sun": {"type": "directional", "direction": [0.4, -1, 0.6], "irradiance": {"type": "rgb", "value": 3.0}},
+         "ground": {"type": "ply", "filename": ground, "bsdf": _diffuse(_texture(13)),
+                    "to_world": T().translate([0, 0, 6]).scale([8, 1, 8])}}
+    for k, (c, r) in enumerate((([-1.1, 0.6, 3.6], 0.6), ([0.5, 0.5, 5.0], 0.5), ([1.6, 0.7, 7.5], 0.7))):
+        d[f"ball{k}"] = {"type": "ply", "filename": ball, "bsdf": _diffuse(_texture(14 + k)),
+                         "to_world": T().translate(c).scale(r)}
+    return d
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,6 @@
 """Reference derivatives for validation: central finite differences of Mitsuba's built-in ``thinlens``, and
-weight-map projections to compare Jacobians by (``scripts/bench/validate_edges.py``, ``tests/test_edges.py``)."""
+weight-map projections and block sums to compare Jacobians by (``scripts/bench/validate_jacobian.py``,
+``scripts/bench/validate_edges.py``, ``tests/test_flow.py``, ``tests/test_edges.py``)."""
 from __future__ import annotations
 
 import mitsuba as mi
@@ -50,3 +51,11 @@ def projections(jac: np.ndarray, maps) -> np.ndarray:
     """Σ_pixels,channels w · ∂image/∂θ for each weight map: (len(maps), 2)."""
     j = np.asarray(jac, np.float64).sum(axis=2)
     return np.array([[float(np.sum(j[..., p] * w)) for p in range(2)] for w in maps])
+
+
+def block_sums(jac: np.ndarray, block: int = 8) -> np.ndarray:
+    """(H, W, C, 2) -> (n_blocks, 2): sums over block x block pixels and the channels (partial blocks dropped)."""
+    H, W = jac.shape[:2]
+    hb, wb = H // block, W // block
+    x = np.asarray(jac, np.float64)[:hb * block, :wb * block].sum(axis=2)
+    return x.reshape(hb, block, wb, block, 2).sum(axis=(1, 3)).reshape(-1, 2)

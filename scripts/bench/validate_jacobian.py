@@ -1,0 +1,193 @@
+"""The lens Jacobian against finite differences of Mitsuba's thinlens, on every kind of scene, in 8x8 blocks.
+
+    .venv/bin/python scripts/bench/validate_jacobian.py --out DIR                 # every scene (~40 min, 2 cores)
+    .venv/bin/python scripts/bench/validate_jacobian.py --scenes shadow,interior  # some
+    .venv/bin/python scripts/bench/validate_jacobian.py --method ad               # the AD + edge-term estimator
+
+Per scene (64 px wide, the lens of its suite case or example):
+
+- the reference: central differences of the built-in ``thinlens`` with common
+  random numbers (``validation.fd_jacobian``), ``--fd-seeds`` seeds at
+  ``--fd-spp`` spp, steps 2% of focus_dist and 4% of the angle;
+- ``thinlens.jacobian(method=...)`` at 256, 1024 and 4096 spp, ``--seeds``
+  seeds each (other seeds than the reference's).
+
+Both are summed over 8x8-pixel blocks (and channels). A block agrees when
+|J - FD| <= max(5% of |FD|, 3 sigma), sigma the two means' combined standard
+error from their seeds. Printed per scene and parameter: blocks agreeing, the
+worst |z|, chi^2 per block, the scale error (the regression of J - FD on FD
+over the blocks: -100% is a term missing altogether) with its standard error; and the
+Jacobian's seed-to-seed noise relative to its norm (pixels, and blocks) at each
+spp with its slope against spp (1/sqrt(spp) is -0.5). Writes DIR/validate.csv
+and DIR/validate.md.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("THINLENS_SKIP_PROBE", "1")
+
+import numpy as np  # noqa: E402
+
+import thinlens as tl  # noqa: E402
+from thinlens import camera as C, suite as S, validation as V  # noqa: E402
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+BLOCK = 8
+SPPS = (256, 1024, 4096)
+PARAMS = ("focus_dist", "angle")
+
+
+def _example(name):
+    return lambda w, h, spp: tl.load_scene(EXAMPLES / f"{name}.xml", width=w, height=h, spp=spp)
+
+
+def _suite(builder, **kw):
+    def make(w, h, spp):
+        d = builder(w=w, h=h, spp=spp, **kw)
+        return tl.load_scene(d) if isinstance(d, dict) else tl.load_scene(d, width=w, height=h, spp=spp)
+    return make
+
+
+#: name -> (scene maker (w, h, spp), lens, aspect h/w, what it stands for)
+SCENES = {
+    "spheres": (_example("spheres"), (6.5, 3.0), 0.75, "example: spheres, silhouettes (direct)"),
+    "box_wall": (_example("box_wall"), (8.0, 3.0), 0.75, "example: mesh cube before a wall (direct)"),
+    "tilted_plane": (_example("tilted_plane"), (5.0, 4.0), 0.75, "example: textured plane at 50 deg"),
+    "single_plane": (_example("single_plane"), (3.0, 3.0), 0.75, "example: one fronto-parallel plane"),
+    "garden": (_suite(S.garden), (4.2, 2.5), 0.75, "path depth 3, sky + sun, spheres on the ground"),
+    "cover": (_suite(S.cover), (10.3, 0.6), 0.5625, "path depth 4, envmap, fov_y 20, rough conductor"),
+    "interior": (_suite(S.interior), (2.6, 4.0), 0.75, "Cornell-like room, area light, path depth 6"),
+    "shapes": (_suite(S.shapes), (3.1, 3.0), 0.75, "cylinder, smooth PLY torus, cube; point light"),
+    "wide": (_suite(S.wide), (2.3, 2.2), 0.75, "fov 70, cubes and spheres"),
+    "macro": (_suite(S.garden), (0.93, 9.0), 0.75, "garden, focus 0.93, 9 deg: blur of tens of px"),
+    "subtle": (_suite(S.garden), (5.3, 0.55), 0.75, "garden, blur under 1 px"),
+    "shadow": (_suite(S.shadow), (3.5, 2.5), 0.75, "hard shadows of a point light are the image's structure"),
+    "cycles": (_suite(S.cycles), (5.2, 2.2), 0.75, "Blender scene: 61k-triangle meshes"),
+}
+
+
+def blocks(j: np.ndarray) -> np.ndarray:
+    return V.block_sums(j, BLOCK)
+
+
+def mean_se(xs):
+    xs = np.asarray(xs, np.float64)
+    return xs.mean(0), xs.std(0, ddof=1) / math.sqrt(len(xs))
+
+
+def noise(js):
+    """Seed-to-seed standard deviation over the mean's norm, per parameter: (pixels, blocks)."""
+    js = np.asarray(js, np.float64)
+    out = []
+    for x in (js.sum(axis=3), np.array([blocks(j) for j in js])):
+        m = x.mean(0)
+        sd = np.sqrt(((x - m) ** 2).sum(0) / (len(x) - 1))  # per element
+        axes = tuple(range(m.ndim - 1))
+        out.append(np.sqrt((sd ** 2).sum(axes)) / np.sqrt((m ** 2).sum(axes)))
+    return out
+
+
+def run(name, a):
+    make, (f, ang), aspect, what = SCENES[name]
+    w = a.width
+    h = max(BLOCK, int(round(w * aspect / BLOCK)) * BLOCK)
+    sc = make(w, h, 64)
+    tl.set_lens(sc, focus_dist=f, defocus_angle=ang)
+    twin = C.builtin_twin(sc)
+    steps = (0.02 * f, 0.04 * ang)
+    t0 = time.perf_counter()
+    fd = [blocks(V.fd_jacobian(twin, f, ang, spp=a.fd_spp, seed=s, steps=steps)) for s in range(a.fd_seeds)]
+    t_fd = time.perf_counter() - t0
+    runs, t_j = {}, {}
+    for spp in SPPS:
+        t0 = time.perf_counter()
+        runs[spp] = [tl.jacobian(sc, focus_dist=f, defocus_angle=ang, spp=spp, seed=1000 + 17 * k, method=a.method)[1]
+                     for k in range(a.seeds)]
+        t_j[spp] = (time.perf_counter() - t0) / a.seeds
+    fd_m, fd_se = mean_se(fd)
+    # the Jacobian's blocks: every run, weighted by its spp; its standard error from the 4096-spp seeds'
+    jb = {spp: np.array([blocks(j) for j in runs[spp]]) for spp in SPPS}
+    wsum = sum(spp * len(jb[spp]) for spp in SPPS)
+    j_m = sum(spp * jb[spp].sum(0) for spp in SPPS) / wsum
+    var1 = np.mean([jb[spp].var(0, ddof=1) * spp for spp in SPPS], axis=0)  # per-unit-spp variance, pooled
+    j_se = np.sqrt(var1 / wsum)
+    sig = np.sqrt(fd_se ** 2 + j_se ** 2)
+    diff = j_m - fd_m
+    ok = np.abs(diff) <= np.maximum(0.05 * np.abs(fd_m), 3 * sig)
+    z = diff / np.where(sig > 0, sig, np.inf)
+    # the Jacobian's scale error: the regression of J - FD on FD over the blocks, and its standard error
+    ff = (fd_m ** 2).sum(0)
+    scale = (diff * fd_m).sum(0) / ff
+    scale_se = np.sqrt((sig ** 2 * fd_m ** 2).sum(0)) / ff
+    nz = {spp: noise(runs[spp]) for spp in SPPS}
+    rows = []
+    for p in range(2):
+        pix = [nz[spp][0][p] for spp in SPPS]
+        blk = [nz[spp][1][p] for spp in SPPS]
+        slope = float(np.polyfit(np.log(SPPS), np.log(pix), 1)[0])
+        rows.append(dict(scene=name, param=PARAMS[p], blocks=len(ok), agree=int(ok[:, p].sum()),
+                         worst_z=float(np.max(np.abs(z[:, p]))), chi2=float(np.mean(z[:, p] ** 2)),
+                         scale=float(scale[p]), scale_se=float(scale_se[p]), noise_256=pix[0], noise_1024=pix[1], noise_4096=pix[2],
+                         block_noise_1024=blk[1], slope=slope))
+    print(f"\n== {name} ({what}) {w}x{h}, lens ({f}, {ang}); FD {a.fd_seeds} x {a.fd_spp} spp {t_fd:.0f} s; "
+          f"jacobian[{a.method}] s/call " + ", ".join(f"{spp}: {t_j[spp]:.1f}" for spp in SPPS))
+    for r in rows:
+        print(f"  {r['param']:>10}: {r['agree']}/{r['blocks']} blocks within max(5%, 3 sigma), worst |z| "
+              f"{r['worst_z']:.2f}, chi2/block {r['chi2']:.2f}, scale error {100 * r['scale']:+.2f} +- {100 * r['scale_se']:.2f}%; "
+              f"noise/norm "
+              f"(pixels) {r['noise_256']:.3f} {r['noise_1024']:.3f} {r['noise_4096']:.3f} at 256/1024/4096 spp, "
+              f"slope {r['slope']:+.2f}; blocks at 1024: {r['block_noise_1024']:.4f}")
+    sys.stdout.flush()
+    return rows
+
+
+def write(rows, out: Path, a):
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "validate.csv", "w", newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        wr.writeheader()
+        wr.writerows(rows)
+    lines = [f"Jacobian method `{a.method}`, {a.width} px wide; FD {a.fd_seeds} seeds x {a.fd_spp} spp; "
+             f"{a.seeds} seeds per spp.", "",
+             "| scene | param | blocks within max(5%, 3σ) | worst \\|z\\| | χ²/block | scale error | "
+             "noise/norm 256 · 1024 · 4096 spp | slope |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['param']} | {r['agree']}/{r['blocks']} | {r['worst_z']:.2f} | "
+                     f"{r['chi2']:.2f} | {100 * r['scale']:+.2f} ± {100 * r['scale_se']:.2f}% | {r['noise_256']:.3f} · {r['noise_1024']:.3f} · "
+                     f"{r['noise_4096']:.3f} | {r['slope']:+.2f} |")
+    (out / "validate.md").write_text("\n".join(lines) + "\n")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", default=",".join(SCENES), help="comma-separated, of: " + ", ".join(SCENES))
+    ap.add_argument("--method", default="flow", choices=("flow", "ad"))
+    ap.add_argument("--width", type=int, default=64)
+    ap.add_argument("--fd-spp", type=int, default=4096)
+    ap.add_argument("--fd-seeds", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args(argv)
+    names = [s for s in a.scenes.split(",") if s]
+    for s in names:
+        if s not in SCENES:
+            ap.error(f"--scenes: unknown scene {s!r}")
+    rows = []
+    for s in names:
+        rows += run(s, a)
+        if a.out:
+            write(rows, a.out, a)
+    bad = [r for r in rows if r["agree"] < r["blocks"]]
+    print(f"\n{len(rows) - len(bad)}/{len(rows)} scene-parameters with every block within max(5%, 3 sigma)")
+
+
+if __name__ == "__main__":
+    main()

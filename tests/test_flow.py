@@ -1,0 +1,181 @@
+"""The flow estimator of the lens Jacobian (``thinlens.flow``, ``jacobian(method="flow")``, the default).
+
+Reference: central differences with common random numbers of Mitsuba's built-in
+``thinlens`` (or, with a pixel filter the built-in lacks, of dr_thinlens' own
+render), over seeds. The flow Jacobian draws its own samples, so the two are
+compared unpaired: per 8x8-pixel block sum (``validation.block_sums``, 24 blocks
+at 48x32) z = (mean J - mean FD) / combined standard error over seeds, and the
+Jacobian's scale error -- the regression of J - FD on FD over the blocks, with
+its standard error (-100% is a term missing altogether).
+
+A scene passes when |scale error| <= max(5%, 3 se) and the mean z^2 over its
+blocks is below CHI2_BOUND. With 8 seeds each side a z is roughly t with ~12
+degrees of freedom (mean z^2 ~ 1.2); the figures each test printed are in the
+closing note of the commit that added them.
+"""
+import math
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import thinlens as tl
+from thinlens import camera as C, flow as F, filters, suite as S, validation as V
+from thinlens.scenes import example_path
+
+W, H = 48, 32
+SEEDS = 8
+SPP = 256          # the Jacobian's, per seed
+FD_SPP = 1024      # the reference's: CRN differences are the noisier side
+STEPS = (0.05, 0.1)  # relative steps in focus_dist and angle: truncation ~ h^2/6, under 0.2% here
+CHI2_BOUND = 3.0  # mean z^2 over 24 blocks of t_12-like z's: mean 1.2, P(> 3.0) = 0.1% (simulated)
+
+
+def _stats(j_proj, fd_proj):
+    jm, fm = j_proj.mean(0), fd_proj.mean(0)
+    se = np.sqrt(j_proj.var(0, ddof=1) / len(j_proj) + fd_proj.var(0, ddof=1) / len(fd_proj))
+    # blocks that see only a constant background have J = FD = 0 on every seed: z = 0 there
+    z = np.divide(jm - fm, se, out=np.where(jm == fm, 0.0, np.inf), where=se > 0)
+    ff = (fm ** 2).sum(0)
+    scale = ((jm - fm) * fm).sum(0) / ff
+    scale_se = np.sqrt((se ** 2 * fm ** 2).sum(0)) / ff
+    return z, scale, scale_se
+
+
+def _compare(sc, lens, *, method="flow", edges=True, fd_renders=None):
+    f, a = lens
+    if fd_renders is None:
+        twin = C.builtin_twin(sc)
+        fd = [V.fd_jacobian(twin, f, a, spp=FD_SPP, seed=s, steps=(STEPS[0] * f, STEPS[1] * a)) for s in range(SEEDS)]
+    else:
+        fd = [fd_renders(s) for s in range(SEEDS)]
+    js = [tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=SPP, seed=100 + s, method=method, edges=edges)[1]
+          for s in range(SEEDS)]
+    assert all(np.all(np.isfinite(j)) for j in js)
+    return _stats(np.array([V.block_sums(j) for j in js]), np.array([V.block_sums(d) for d in fd]))
+
+
+def _check(name, z, scale, scale_se):
+    chi2 = float(np.mean(z ** 2))
+    print(f"\n{name}: mean z^2 {chi2:.2f}, worst |z| {np.abs(z).max():.2f}, scale error "
+          f"{100 * scale[0]:+.1f} +- {100 * scale_se[0]:.1f}% (focus_dist), {100 * scale[1]:+.1f} +- "
+          f"{100 * scale_se[1]:.1f}% (angle)")
+    assert chi2 < CHI2_BOUND, (name, chi2)
+    assert np.all(np.abs(scale) <= np.maximum(0.05, 3 * scale_se)), (name, scale, scale_se)
+
+
+def _self_fd(sc, lens):
+    """CRN central differences of dr_thinlens' own render (for scenes the built-in cannot host)."""
+    f, a = lens
+
+    def fd(seed):
+        cols = []
+        for h in ((STEPS[0] * f, 0.0), (0.0, STEPS[1] * a)):
+            p = tl.render(sc, focus_dist=f + h[0], defocus_angle=a + h[1], spp=FD_SPP, seed=seed)
+            m = tl.render(sc, focus_dist=f - h[0], defocus_angle=a - h[1], spp=FD_SPP, seed=seed)
+            cols.append((p.astype(np.float64) - m) / (2 * (h[0] + h[1])))
+        tl.set_lens(sc, focus_dist=f, defocus_angle=a)
+        return np.stack(cols, axis=-1)
+    return fd
+
+
+def _suite_scene(builder, lens):
+    return tl.load_scene(builder(w=W, h=H, spp=SPP), focus_dist=lens[0], defocus_angle=lens[1])
+
+
+def test_hard_shadows():
+    """Hard shadows of a point light are the image's only structure (``suite.shadow``): the interior AD
+    term sees none of their motion (scale error -100%), the flow all of it."""
+    lens = (3.5, 2.5)
+    sc = _suite_scene(S.shadow, lens)
+    _check("shadow, flow", *_compare(sc, lens))
+    z, scale, scale_se = _compare(sc, lens, method="ad", edges=False)
+    print(f"shadow, AD interior only: scale error {100 * scale[0]:+.0f}%, {100 * scale[1]:+.0f}%")
+    assert np.all(scale < -0.5), scale  # the test can tell a missing term
+
+
+@pytest.mark.slow
+def test_area_lit_path_traced_interior():
+    """A Cornell-like room, area light, path depth 6, cube and sphere (``suite.interior``)."""
+    lens = (2.6, 4.0)
+    _check("interior", *_compare(_suite_scene(S.interior, lens), lens))
+
+
+def test_cylinder_torus_cube():
+    """An open cylinder, a smooth-shaded PLY torus, a cube and a sphere under a point light (``suite.shapes``)."""
+    lens = (3.1, 3.0)
+    _check("shapes", *_compare(_suite_scene(S.shapes, lens), lens))
+
+
+def test_shapes_the_edge_term_does_not_trace(tmp_path):
+    """A linear curve and an instance of a shape group (the AD method's edge term skips them, with a
+    warning): the flow needs no shape of its own, so it neither warns nor misses them."""
+    curve = tmp_path / "curve.txt"
+    curve.write_text("0.2 -0.6 4 0.08\n0.4 0 4 0.08\n0.9 0.4 4 0.08\n")
+    two = lambda rgb: {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": rgb}}}  # noqa: E731
+    d = {"type": "scene", "integrator": {"type": "direct"},
+         "sensor": {"type": "dr_thinlens", "fov": 40.0,
+                    "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"}},
+                    "sampler": {"type": "independent", "sample_count": SPP}},
+         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.2, 0.3, 0.4]}},
+         "wall": {"type": "rectangle", "bsdf": two([0.8, 0.8, 0.8]),
+                  "to_world": mi.ScalarTransform4f().translate([0, 0, 9]).scale(6)},
+         "crv": {"type": "linearcurve", "filename": str(curve), "bsdf": two([0.1, 0.8, 0.3])},
+         "grp": {"type": "shapegroup", "ball": {"type": "sphere", "radius": 0.5, "bsdf": two([0.9, 0.3, 0.1])}},
+         "inst": {"type": "instance", "shapegroup": {"type": "ref", "id": "grp"},
+                  "to_world": mi.ScalarTransform4f().translate([-0.8, 0.2, 6.5])}}
+    lens = (5.0, 4.0)
+    sc = tl.load_scene(mi.load_dict(d), focus_dist=lens[0], defocus_angle=lens[1])
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        stats = _compare(sc, lens, fd_renders=_self_fd(sc, lens))
+    _check("curve + instance", *stats)
+
+
+def test_pixel_filter():
+    """With a dr_thinlens pixel_filter (Blackman-Harris 1.5 px) the pair is drawn from the filter's
+    gradient: against CRN differences of dr_thinlens' own renders with that filter."""
+    lens = (6.5, 3.0)
+    sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=SPP,
+                       focus_dist=lens[0], defocus_angle=lens[1], pixel_filter="blackman-harris:1.5")
+    _check("spheres, blackman-harris:1.5", *_compare(sc, lens, fd_renders=_self_fd(sc, lens)))
+
+
+@pytest.mark.parametrize("spec", ["box:2", "tent:1", "gaussian:0.5", "blurred-box:0.3", "mitchell", "lanczos:3"])
+def test_gradient_table(spec):
+    """mass * E[sign * a] = ∫_0^R -k'(a) a da / ∫k = 1/2 for every symmetric kernel (by parts), and the
+    offsets lie in (0, radius]."""
+    pf = filters.parse(spec)
+    a, sign, mass = F.gradient_table(pf)
+    mid = 0.5 * (a[1:] + a[:-1])  # the table's quantile bins, equally likely
+    assert abs(mass * float(np.mean(sign[:-1] * mid)) - 0.5) < 2e-3, (spec, mass * np.mean(sign[:-1] * mid))
+    assert a.min() >= 0 and a.max() <= pf.radius * (1 + 1e-6) + 1e-9
+
+
+def test_image_is_renders_and_pinhole_is_zero():
+    """The flow's image is render()'s for the seed (the same sampler calls), and at the pinhole every
+    derivative is exactly 0 (nothing moves to first order: blur is even in the radius)."""
+    sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=16, focus_dist=6.5, defocus_angle=3.0)
+    img, jac = tl.jacobian(sc, focus_dist=6.5, defocus_angle=3.0, spp=16, seed=4)
+    ref = tl.render(sc, focus_dist=6.5, defocus_angle=3.0, spp=16, seed=4)
+    assert np.allclose(img, ref, rtol=1e-4, atol=1e-6), np.abs(img - ref).max()
+    assert np.abs(jac).max() > 0
+    _, jac0 = tl.jacobian(sc, focus_dist=6.5, defocus_angle=0.0, spp=16, seed=4)
+    assert np.all(jac0 == 0)
+
+
+def test_noise_falls_as_one_over_sqrt_spp():
+    """Seed-to-seed spread of the flow Jacobian over its norm, pixels, on the path-traced garden: it
+    halves (within 15%) for each 4x spp."""
+    lens = (4.2, 2.5)
+    sc = _suite_scene(S.garden, lens)
+    rel = []
+    for spp in (64, 256, 1024):
+        js = np.array([tl.jacobian(sc, focus_dist=lens[0], defocus_angle=lens[1], spp=spp, seed=s)[1] for s in range(3)])
+        m = js.mean(0)
+        rel.append(float(np.sqrt(js.var(0, ddof=1).sum() / (m ** 2).sum())))
+    ratios = [rel[i] / rel[i + 1] for i in range(2)]
+    print(f"\ngarden noise/norm at 64/256/1024 spp: {rel}; ratios {ratios}")
+    assert all(abs(r - 2) < 0.3 for r in ratios), (rel, ratios)
+    assert math.isfinite(rel[-1])
