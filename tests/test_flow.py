@@ -179,3 +179,19 @@ def test_noise_falls_as_one_over_sqrt_spp():
     print(f"\ngarden noise/norm at 64/256/1024 spp: {rel}; ratios {ratios}")
     assert all(abs(r - 2) < 0.3 for r in ratios), (rel, ratios)
     assert math.isfinite(rel[-1])
+
+
+def test_splatting_film_takes_ad_with_a_warning():
+    """A film whose own rfilter splats (Mitsuba's default gaussian) is not the flow's pixel integral: the
+    Jacobian comes from method="ad", and says so."""
+    d = {"type": "scene", "integrator": {"type": "direct"},
+         "sensor": {"type": "perspective", "fov": 40.0, "film": {"type": "hdrfilm", "width": 24, "height": 16},
+                    "sampler": {"type": "independent", "sample_count": 8}},
+         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.5}},
+         "ball": {"type": "sphere", "center": [0, 0, 5], "radius": 1.0}}
+    sc = tl.load_scene(d, focus_dist=4.0, defocus_angle=3.0)
+    with pytest.warns(UserWarning, match="cannot stand for this scene.*GaussianFilter"):
+        _, jac = tl.jacobian(sc, focus_dist=4.0, defocus_angle=3.0, spp=8, seed=0)
+    _, ad = tl.jacobian(sc, focus_dist=4.0, defocus_angle=3.0, spp=8, seed=0, method="ad")
+    # the same estimator and seed; the edge term's atomic adds sum in another order each run
+    assert np.allclose(jac, ad, rtol=1e-4, atol=1e-5 * np.abs(ad).max())

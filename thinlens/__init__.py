@@ -11,7 +11,8 @@ Read the data's way through the package in this order:
 ``scenes``    bundled examples and their textures
 ``render``    load_scene, render, render_lenses, render_windows, jacobian
 ``imageio``   EXR/PNG I/O with metadata
-``edges``     the occlusion-edge term of the lens Jacobian
+``flow``      the lens Jacobian as a flow of the sensor's sample space (the default)
+``edges``     the occlusion-edge term of the AD lens Jacobian (``method="ad"``)
 ``validation``  finite differences of Mitsuba's thinlens, for checking Jacobians
 ``bridge``    JAX functions over Dr.Jit renders (imports JAX)
 ``fitting``   fit(): recovering focus_dist and defocus_angle, a package of small modules (imports JAX)

@@ -110,7 +110,11 @@ def _radiance(scene, sensor, integrator, sampler, position, lens_u, time, wav_sa
     wav, wav_weight = sensor.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), wav_sample, True)
     ray = sensor.lens_ray(position, lens_u, time, wav)
     ray.scale_differential(dr.rsqrt(float(spp)))
-    spec, _, _ = integrator.sample(scene, sampler, ray, sensor.get_medium(), True)
+    if isinstance(integrator, mi.ad.integrators.common.ADIntegrator):  # prb & co.: their primal mode
+        spec = integrator.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray, depth=mi.UInt32(0),
+                                 δL=None, δaovs=None, state_in=None, active=mi.Bool(True))[0]
+    else:
+        spec, _, _ = integrator.sample(scene, sampler, ray, sensor.get_medium(), True)
     return spec * wav_weight
 
 
@@ -153,12 +157,14 @@ def _pass(scene, sensor, integrator, W, H, spp, seed, S, grad):
     if weight is not None:
         L, L_rim = L * weight, L_rim * weight
 
-    # pixel borders: even samples take a pair across x (left, right), odd samples one across y (above, below)
+    # pixel borders: alternate samples of a pixel take a pair across x (left, right) and across y (above,
+    # below), from a random first one: each axis has probability 1/2 per sample (any spp), half of an even spp
     border_seed = mi.sample_tea_32(seed, mi.UInt32(0x5bd1e995))[0]
     sc, sd = _samplers(sensor, border_seed, n, spp, 2)
     xi, aperture_b, time_b, wav_b = _camera_numbers(sensor, (sc, sd))
     ub = sensor._disk(aperture_b)
-    across_x = (dr.arange(mi.UInt32, n) & 1) == 0
+    first = mi.sample_tea_32(idx, border_seed)[0]
+    across_x = ((dr.arange(mi.UInt32, n) - idx * spp + first) & 1) == 0
     a, g, off, w = _border_offsets(sensor, grad, xi)
     centre = pix + 0.5
     lo = centre + mi.Vector2f(dr.select(across_x, -a, off), dr.select(across_x, off, -a))

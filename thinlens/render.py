@@ -400,8 +400,8 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     edges and creases moving across the pixels as the lens changes -- is added,
     estimated by :func:`thinlens.edges.boundary_jacobian` with
     ``edges.edge_spp(spp)`` edge samples per pixel and the same integrator for the radiance either side
-    of an edge (see docs/edges.md). ``edges=False`` gives the interior term only,
-    which is biased wherever silhouettes are visible.
+    of an edge (see docs/edges.md). ``edges=False`` (with either method) gives
+    the AD interior term only, which is biased wherever silhouettes are visible.
 
     With a box pixel filter (as the examples) the interior term is computed per
     sample and averaged per pixel, radiance and both tangents in one kernel; the
@@ -412,10 +412,15 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
         raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
     s = set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
     integ = integrator or scene.integrator()
-    if method == "flow" and edges and flow_applies(scene, integ):
-        out, jac = _flow.flow_jacobian(scene, s, integ, _check_spp(spp) or s.sampler().sample_count(), int(seed))
-        _check_finite(out, jac, focus_dist, defocus_angle)
-        return out, jac
+    if method == "flow" and edges:
+        if flow_applies(scene, integ):
+            out, jac = _flow.flow_jacobian(scene, s, integ, _check_spp(spp) or s.sampler().sample_count(), int(seed))
+            _check_finite(out, jac, focus_dist, defocus_angle)
+            return out, jac
+        warnings.warn(f"jacobian: method 'flow' cannot stand for this scene (variant {mi.variant()}, integrator "
+                      f"{integ.class_name()}, film rfilter {s.film().rfilter().class_name()}: it needs an RGB variant, "
+                      "a ray-sampling integrator and a box film rfilter); using 'ad', whose edge term has no shadow "
+                      "edges and traces only some shapes (docs/edges.md)", stacklevel=2)
     if not backend.is_ad_variant():
         raise ValueError(f"jacobian(method='ad'): needs an AD variant (llvm_ad_rgb, cuda_ad_rgb), not {mi.variant()!r}")
     if isinstance(integ, mi.ad.integrators.common.ADIntegrator):
