@@ -74,8 +74,9 @@ class Renderer:
     or None for a primal-only call).
     """
 
-    def __init__(self, scene, *, integrator=None, edges=True, counter=None):
+    def __init__(self, scene, *, integrator=None, edges=True, method="flow", counter=None):
         self.scene, self.integrator, self.edges, self.counter = scene, integrator, edges, counter
+        self.method = method
         h, w = film_size(scene)
         self.shape = (h, w, _channels(scene))
         self.handle = next(_HANDLES)
@@ -109,7 +110,7 @@ class Renderer:
         kw = {} if self.edges is True else {"edges": self.edges}
         return self._call(f"jacobian at lens {_lens(f, a)}",
                           lambda: jacobian(self.scene, focus_dist=f, defocus_angle=a, spp=spp or None, seed=seed,
-                                           integrator=self.integrator, **kw))
+                                           integrator=self.integrator, method=self.method, **kw))
 
     def windows(self, lenses, origins, size, seed, spp):
         """:func:`thinlens.render.render_windows` of the scene: (n_lenses, n_windows, h, w, C)."""
@@ -245,7 +246,7 @@ def pair_data(params, ctl, shape):
                              params, ctl, vmap_method="sequential")
 
 
-def lens_image(scene, *, spp=None, seed=0, jac_seed=None, integrator=None, edges=True, counter=None):
+def lens_image(scene, *, spp=None, seed=0, jac_seed=None, integrator=None, edges=True, method="flow", counter=None):
     """``f(params) -> image``: params = [focus_dist, defocus_angle] (world units, degrees).
 
     Returns a JAX function of a float array of shape (2,) giving the (H, W, C)
@@ -256,7 +257,7 @@ def lens_image(scene, *, spp=None, seed=0, jac_seed=None, integrator=None, edges
     angle outside [0, 180), NaN) give NaN outputs rather than an exception,
     so that a solver can back off.
     """
-    r = Renderer(scene, integrator=integrator, edges=edges, counter=counter)
+    r = Renderer(scene, integrator=integrator, edges=edges, method=method, counter=counter)
     ctl = jnp.asarray(r.ctl(seed, jac_seed, spp))
 
     def f(params):

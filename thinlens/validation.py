@@ -59,3 +59,16 @@ def block_sums(jac: np.ndarray, block: int = 8) -> np.ndarray:
     hb, wb = H // block, W // block
     x = np.asarray(jac, np.float64)[:hb * block, :wb * block].sum(axis=2)
     return x.reshape(hb, block, wb, block, 2).sum(axis=(1, 3)).reshape(-1, 2)
+
+
+def scale_error(j, fd, fd_se, se):
+    """The Jacobian's scale error against a noisy reference, per parameter: (scale, its standard error).
+
+    The regression of J - FD on FD over blocks (rows of (n, 2) arrays), corrected for the reference's own
+    noise (fd_se, per block): without it the noise in FD's square would bias the scale towards -1 where
+    FD is noisy (regression dilution). ``se``: the combined standard error of J - FD per block.
+    """
+    noise = (fd_se ** 2).sum(0)
+    ff = (fd ** 2).sum(0) - noise
+    scale = (((j - fd) * fd).sum(0) + noise) / ff
+    return scale, np.sqrt((se ** 2 * fd ** 2).sum(0)) / ff

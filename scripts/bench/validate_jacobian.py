@@ -122,10 +122,7 @@ def run(name, a):
     diff = j_m - fd_m
     ok = np.abs(diff) <= np.maximum(0.05 * np.abs(fd_m), 3 * sig)
     z = diff / np.where(sig > 0, sig, np.inf)
-    # the Jacobian's scale error: the regression of J - FD on FD over the blocks, and its standard error
-    ff = (fd_m ** 2).sum(0)
-    scale = (diff * fd_m).sum(0) / ff
-    scale_se = np.sqrt((sig ** 2 * fd_m ** 2).sum(0)) / ff
+    scale, scale_se = V.scale_error(j_m, fd_m, fd_se, sig)
     nz = {spp: noise(runs[spp]) for spp in SPPS}
     rows = []
     for p in range(2):

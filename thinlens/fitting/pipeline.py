@@ -11,6 +11,7 @@ from tqdm import tqdm
 from .. import bridge
 from ..camera import get_lens, set_lens, with_target_filter
 from ..filters import parse
+from ..render import METHODS
 from .checks import _Problem
 from .config import FitConfig
 from .coords import Coords
@@ -25,8 +26,8 @@ from .target_blur import ESTIMATE, estimate_target_filter
 
 
 def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, solver="levenberg-marquardt", mask=None,
-        seed=0, progress=True, exposure="fit", target_filter=None, edges=True, unbiased=True, max_steps=40,
-        rtol=1e-4, atol=1e-7, config: FitConfig | None = None) -> FitResult:
+        seed=0, progress=True, exposure="fit", target_filter=None, edges=True, jacobian="ad", unbiased=True,
+        max_steps=40, rtol=1e-4, atol=1e-7, config: FitConfig | None = None) -> FitResult:
     """Recover (focus_dist, defocus_angle) of the scene's camera from ``target``.
 
     ``scene``: a scene from :func:`thinlens.load_scene` (geometry, materials,
@@ -48,7 +49,10 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     "blackman-harris:1.5", Blender Cycles' default), rendered by the fit, or
     "estimate" where it is not: a Gaussian blur of the box pixel is fitted
     beside the lens (:mod:`thinlens.fitting.target_blur`; a few fits' cost);
-    ``edges``: passed to the Jacobian;
+    ``edges``, ``jacobian``: passed to :func:`thinlens.jacobian` (its ``edges`` and ``method``): the
+    fit's Jacobians weight its estimating equation, which is unbiased for any of them, so the choice
+    trades precision per sample and cost (docs/fit.md, "The Jacobian"): ``"ad"`` (default), or
+    ``"flow"``, whose derivative holds on every scene (hard shadows, any shape);
     ``unbiased=False``: plain L2 everywhere, for comparison only; ``config``:
     a :class:`FitConfig`.
 
@@ -63,7 +67,7 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     if precision is not None:
         config = dataclasses.replace(config, precision=precision)
     kw = dict(spp=spp, max_spp=max_spp, solver=solver, mask=mask, seed=seed, progress=progress, exposure=exposure,
-              edges=edges, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol)
+              edges=edges, jacobian=jacobian, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol)
     if target_filter == ESTIMATE:
         return estimate_target_filter(_fit, scene, target, init, config, kw)
     if target_filter is not None:
@@ -73,10 +77,12 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     return result
 
 
-def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progress, exposure, edges, unbiased,
-         max_steps, rtol, atol, blur=False):
+def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progress, exposure, edges, jacobian,
+         unbiased, max_steps, rtol, atol, blur=False):
     """:func:`fit` on a scene that renders the target's filter; returns the result and, with ``blur``, the
     final pair's :class:`BlurStep` (None without one)."""
+    if jacobian not in METHODS:
+        raise ValueError(f"jacobian: expected one of {', '.join(METHODS)}, got {jacobian!r}")
     p = _Problem.make(scene, target, init=init, spp=spp, max_spp=max_spp, solver=solver, mask=mask, exposure=exposure,
                       config=config)
     f0, a0 = get_lens(p.scene)
@@ -91,12 +97,12 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         coords = Coords(z_ref=math.sqrt(z_lo * z_hi))
         full = Level(p.scene, p.target, p.weight, 1, p.fit_gain)
         warm = warm_up(full, coords, rtol, atol) if solver in ("levenberg-marquardt", "gauss-newton") and unbiased else None
-        renderer = bridge.Renderer(p.scene, integrator=integrator, edges=edges)
+        renderer = bridge.Renderer(p.scene, integrator=integrator, edges=edges, method=jacobian)
         starts = _starts(p, full, coords, (z_lo, z_hi), renderer, seed, run)
         if warm is not None:
             warm.join()
-        stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, seed=seed, solver=solver,
-                         unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config, blur=blur,
+        stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, method=jacobian, seed=seed,
+                         solver=solver, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config, blur=blur,
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
         z = _refine_starts(full, starts, stages, p, seed, run, coords, renderer)
         z, ok, msg, spp_used = _final(full, z, stages, p, run)

@@ -71,6 +71,7 @@ class _Stages:
     coords: Coords
     integrator: object
     edges: object
+    method: str
     seed: int
     solver: str
     unbiased: bool
@@ -95,7 +96,8 @@ class _Stages:
                 jnp.asarray(level.weight), jnp.asarray(k), jnp.asarray(level.fit_gain))
 
     def _renderer(self, level):
-        return Renderer(level.scene, integrator=self.integrator, edges=self.edges, counter=self.run.counter(level))
+        return Renderer(level.scene, integrator=self.integrator, edges=self.edges, method=self.method,
+                        counter=self.run.counter(level))
 
     def local(self, level, z, spp, k, name, *, rtol=None, settled=None, solver=None, max_steps=None):
         """The chosen solver on a deterministic objective (common random numbers within the stage).
