@@ -193,7 +193,7 @@ def compare_scene(label, path, args, out):
     row.update(jacobian_ms_dr_thinlens=1e3 * t_j, jacobian_ms_builtin_ad=1e3 * t_ja, jacobian_time_ratio=t_j / t_ja)
     j_edge = None
     if edges_kw:
-        _, j_edge = tl.jacobian(d_c, focus_dist=f, defocus_angle=a, spp=spp, seed=seed, edges=True)
+        _, j_edge = tl.jacobian(d_c, focus_dist=f, defocus_angle=a, spp=spp, seed=seed, edges=True, method="ad")
 
     hf, ha = args.fd_step * f, args.fd_step * a
     def central(hf, ha):

@@ -193,7 +193,7 @@ def _check_mask(mask, target):
 # --------------------------------------------------------------------------
 
 def adam_fit(scene, target, *, init, spp, seed=0, lr=0.1, lr_final=0.002, max_iters=100, tol=1e-4,
-             patience=5, mask=None, edges=None, decorrelate=False, progress=False) -> BaselineResult:
+             patience=5, mask=None, edges=None, method="ad", decorrelate=False, progress=False) -> BaselineResult:
     """Fit (focus_dist, defocus_angle) by Adam on the L2 loss, as a Mitsuba inverse-rendering loop.
 
     Each iteration renders the image and its lens Jacobian ``J`` at the current
@@ -220,7 +220,8 @@ def adam_fit(scene, target, *, init, spp, seed=0, lr=0.1, lr_final=0.002, max_it
     ``history[k]``: ``params`` and ``loss`` of the k-th iterate (loss of the
     image rendered there), ``renders`` (Jacobians and renders so far) and
     ``wall_time``. Adam gives no covariance: the stderr fields are NaN.
-    ``edges`` is passed to :func:`thinlens.jacobian` when given (default: its own).
+    ``edges`` (when given) and ``method`` (default ``"ad"``, as the fit's) are passed to
+    :func:`thinlens.jacobian`.
     """
     t0 = time.perf_counter()
     tgt = _check_target(scene, target)
@@ -232,7 +233,7 @@ def adam_fit(scene, target, *, init, spp, seed=0, lr=0.1, lr_final=0.002, max_it
     opt = mi.ad.Adam(lr=lr)
     opt["u"] = mi.Float(uv[0])
     opt["v"] = mi.Float(uv[1])
-    kw = {} if edges is None else dict(edges=edges)
+    kw = dict(method=method) if edges is None else dict(edges=edges, method=method)
     decay = 1.0 if lr_final is None else (lr_final / lr) ** (1.0 / max(1, max_iters - 1))
     history, small, converged, msg, warnings, renders = [], 0, False, f"stopped after max_iters={max_iters}", [], 0
     it_bar = range(max_iters)

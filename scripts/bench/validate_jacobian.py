@@ -82,15 +82,16 @@ def mean_se(xs):
     return xs.mean(0), xs.std(0, ddof=1) / math.sqrt(len(xs))
 
 
-def noise(js):
-    """Seed-to-seed standard deviation over the mean's norm, per parameter: (pixels, blocks)."""
+def noise(js, ref):
+    """Seed-to-seed standard deviation over the norm of ``ref`` (the best mean, from every spp), per parameter:
+    (pixels, blocks). A mean over few seeds of its own would carry its noise into the norm."""
     js = np.asarray(js, np.float64)
     out = []
-    for x in (js.sum(axis=3), np.array([blocks(j) for j in js])):
+    for x, r in ((js.sum(axis=3), ref.sum(axis=2)), (np.array([blocks(j) for j in js]), blocks(ref))):
         m = x.mean(0)
         sd = np.sqrt(((x - m) ** 2).sum(0) / (len(x) - 1))  # per element
         axes = tuple(range(m.ndim - 1))
-        out.append(np.sqrt((sd ** 2).sum(axes)) / np.sqrt((m ** 2).sum(axes)))
+        out.append(np.sqrt((sd ** 2).sum(axes)) / np.sqrt((r ** 2).sum(axes)))
     return out
 
 
@@ -123,7 +124,11 @@ def run(name, a):
     ok = np.abs(diff) <= np.maximum(0.05 * np.abs(fd_m), 3 * sig)
     z = diff / np.where(sig > 0, sig, np.inf)
     scale, scale_se = V.scale_error(j_m, fd_m, fd_se, sig)
-    nz = {spp: noise(runs[spp]) for spp in SPPS}
+    best = sum(spp * np.sum(runs[spp], axis=0) for spp in SPPS) / wsum
+    nz = {spp: noise(runs[spp], best) for spp in SPPS}
+    if a.out:
+        a.out.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(a.out / f"{name}.npz", fd=np.array(fd), **{f"j{spp}": jb[spp] for spp in SPPS})
     rows = []
     for p in range(2):
         pix = [nz[spp][0][p] for spp in SPPS]
