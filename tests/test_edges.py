@@ -31,6 +31,7 @@ import thinlens as tl
 from thinlens import edges as E
 from thinlens import camera as C  # noqa: E402
 from thinlens import validation as V  # noqa: E402
+from thinlens import suite as S  # noqa: E402
 from thinlens.scenes import example_path as _example_path
 
 
@@ -309,40 +310,6 @@ def test_area_lit_interior_is_finite():
     assert np.all(np.isfinite(b)) and np.abs(b).sum() > 0
 
 
-def _icosphere(level):
-    t = (1 + 5 ** 0.5) / 2
-    V = [np.array(v, float) / np.linalg.norm(v) for v in
-         [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-          [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]]
-    F = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
-         [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11],
-         [6, 2, 10], [8, 6, 7], [9, 8, 1]]
-    for _ in range(level):
-        mid, F2 = {}, []
-
-        def m(a, b):
-            k = (min(a, b), max(a, b))
-            if k not in mid:
-                v = V[a] + V[b]
-                V.append(v / np.linalg.norm(v))
-                mid[k] = len(V) - 1
-            return mid[k]
-        for a, b, c in F:
-            ab, bc, ca = m(a, b), m(b, c), m(c, a)
-            F2 += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
-        F = F2
-    return np.array(V), np.array(F)
-
-
-def _write_ply(path, V, F):
-    """ASCII PLY with per-vertex normals (a unit sphere's: the positions)."""
-    head = ("ply\nformat ascii 1.0\nelement vertex %d\nproperty float x\nproperty float y\nproperty float z\n"
-            "property float nx\nproperty float ny\nproperty float nz\nelement face %d\n"
-            "property list uchar int vertex_indices\nend_header\n" % (len(V), len(F)))
-    path.write_text(head + "".join("%.7f %.7f %.7f %.7f %.7f %.7f\n" % (*v, *v) for v in V)
-                    + "".join("3 %d %d %d\n" % tuple(f) for f in F))
-
-
 def test_smooth_mesh_has_no_crease_term(tmp_path):
     """A smooth-shaded icosphere PLY (vertex normals) under a sun: its edges are candidates only
     where they are silhouettes from the sample's lens point, so the boundary term inside its
@@ -351,9 +318,7 @@ def test_smooth_mesh_has_no_crease_term(tmp_path):
     is finite. (Its rim term is biased by the shading terminator: docs/edges.md, Limits.)"""
     import mitsuba as mi
     from scipy.ndimage import binary_erosion
-    V, F = _icosphere(3)
-    ply = tmp_path / "ico.ply"
-    _write_ply(ply, V, F)
+    ply = S.icosphere_ply(tmp_path / "ico.ply", level=3)
     lens = dict(focus_dist=5.5, defocus_angle=4.0)
 
     def scene(flat):

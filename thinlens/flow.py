@@ -3,7 +3,7 @@
 A lens change moves no scene point: it only changes which ray a film and lens
 sample (s, u) stands for. Each ray of the new lens is a ray of the old one at
 other samples, ray(s, u; θ + dθ) = ray(s + V_s dθ, u + V_u dθ; θ), with the
-velocity field (derivation: docs/edges.md, section "The sample-space flow")
+velocity field (derivation: docs/jacobian.md)
 
     focus_dist:     V_u = u / f,   V_s = S t u / f     (S = d pixel / d normalised image position)
     defocus radius: V_u = u / t,   V_s = 0             (t = tan(defocus_angle / 2), f held)
@@ -44,8 +44,9 @@ MAX_LANES = 1 << 22
 _DEG = math.pi / 180.0
 
 
-#: Entries of the inverse-CDF table of a filter's gradient |k'| on (0, radius].
+#: Entries of the inverse-CDF table of a filter's gradient |k'| on (0, radius], and the cells it is built on.
 GRADIENT_TABLE = 4096
+_FINE = 1 << 16
 
 
 @functools.lru_cache(maxsize=64)
@@ -66,9 +67,6 @@ def gradient_table(pf) -> tuple[np.ndarray, np.ndarray, float]:
     a = np.interp(q, cdf / mass, x)
     cell = np.clip(np.searchsorted(cdf / mass, q, side="right") - 1, 0, len(m) - 1)
     return a, np.sign(m[cell]), mass
-
-
-_FINE = 1 << 16
 
 
 def _pixel_scale(sensor) -> tuple[float, float]:

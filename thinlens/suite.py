@@ -79,8 +79,8 @@ def _torus_ply(path, R=0.6, r=0.25, n=48, m=24):
     return _write_ply(path, p, nrm, np.array(faces))
 
 
-def _icosphere_ply(path, level=5):
-    """A unit icosphere of 20 * 4^level triangles, smooth-shaded, as a PLY (level 5: 20480 triangles)."""
+def icosphere(level: int):
+    """A unit icosphere: (vertices (n, 3), triangles (m, 3)), 20 * 4^level triangles, vertices on the sphere."""
     g = (1 + 5 ** 0.5) / 2
     v = [(-1, g, 0), (1, g, 0), (-1, -g, 0), (1, -g, 0), (0, -1, g), (0, 1, g), (0, -1, -g), (0, 1, -g),
          (g, 0, -1), (g, 0, 1), (-g, 0, -1), (-g, 0, 1)]
@@ -102,8 +102,13 @@ def _icosphere_ply(path, level=5):
             ab, bc, ca = m(a, b), m(b, c), m(c, a)
             out += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
         f = out
-    p = np.array(verts)
-    return _write_ply(path, p, p, np.array(f))
+    return np.array(verts), np.array(f)
+
+
+def icosphere_ply(path, level=5):
+    """:func:`icosphere` as a smooth-shaded PLY (vertex normals = positions; level 5: 20480 triangles)."""
+    p, f = icosphere(level)
+    return _write_ply(path, p, p, f)
 
 
 def _grid_ply(path, n=250, seed=0, height=0.05):
@@ -244,7 +249,7 @@ def meshes(w=320, h=240, spp=64, ply_dir=None):
     a sky and a sun."""
     T = mi.ScalarTransform4f
     tmp = ply_dir or tempfile.gettempdir()
-    ball, ground = _icosphere_ply(f"{tmp}/thinlens_suite_ico5.ply"), _grid_ply(f"{tmp}/thinlens_suite_grid250.ply")
+    ball, ground = icosphere_ply(f"{tmp}/thinlens_suite_ico5.ply"), _grid_ply(f"{tmp}/thinlens_suite_grid250.ply")
     d = {"type": "scene", "integrator": {"type": "path", "max_depth": 2},
          "sensor": _camera([0, 1.2, -0.5], [0, 0.6, 5], 45.0, w, h, spp),
          "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.5, 0.6, 0.8]}},

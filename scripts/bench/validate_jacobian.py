@@ -70,6 +70,7 @@ SCENES = {
     "subtle": (_suite(S.garden), (5.3, 0.55), 0.75, "garden, blur under 1 px"),
     "shadow": (_suite(S.shadow), (3.5, 2.5), 0.75, "hard shadows of a point light are the image's structure"),
     "cycles": (_suite(S.cycles), (5.2, 2.2), 0.75, "Blender scene: 61k-triangle meshes"),
+    "meshes": (_suite(S.meshes), (4.2, 2.5), 0.75, "3 x 20k-triangle icospheres, 125k-triangle ground, path depth 2"),
 }
 
 
