@@ -52,15 +52,18 @@ def _sky_envmap(w: int = 64, h: int = 32):
     return {"type": "envmap", "bitmap": mi.Bitmap(sky)}
 
 
-def _write_ply(path, p, nrm, faces):
-    """Vertices p (n, 3) with normals nrm (or None: flat shading) and triangles faces (m, 3), as a binary PLY."""
-    p = np.asarray(p, np.float32)
-    cols = p if nrm is None else np.concatenate([p, np.asarray(nrm, np.float32)], axis=1)
-    props = "".join(f"property float {k}\n" for k in ("x", "y", "z", "nx", "ny", "nz")[:cols.shape[1]])
+def _write_ply(path, p, nrm, faces, uv=None):
+    """Vertices p (n, 3) with normals nrm (or None: flat shading), texture coordinates uv (n, 2) or None, and
+    triangles faces (m, 3), as a binary PLY. (A textured mesh needs uv: without them Mitsuba maps each
+    triangle's barycentrics, the whole texture into every triangle.)"""
+    cols = [np.asarray(p, np.float32)] + [np.asarray(x, np.float32) for x in (nrm, uv) if x is not None]
+    names = ["x", "y", "z"] + (["nx", "ny", "nz"] if nrm is not None else []) + (["u", "v"] if uv is not None else [])
+    cols = np.concatenate(cols, axis=1)
+    props = "".join(f"property float {k}\n" for k in names)
     tri = np.zeros(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
     tri["n"], tri["v"] = 3, faces
     with open(path, "wb") as fh:
-        fh.write(f"ply\nformat binary_little_endian 1.0\nelement vertex {len(p)}\n{props}"
+        fh.write(f"ply\nformat binary_little_endian 1.0\nelement vertex {len(cols)}\n{props}"
                  f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n".encode())
         fh.write(cols.astype("<f4").tobytes())
         fh.write(tri.tobytes())
@@ -124,7 +127,8 @@ def _grid_ply(path, n=250, seed=0, height=0.05):
     i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     a, b, c, d = i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1, i * (n + 1) + j + 1
     faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
-    return _write_ply(path, p, nrm, faces)
+    uv = np.stack([(x + 1) / 2, (z + 1) / 2], -1).reshape(-1, 2)
+    return _write_ply(path, p, nrm, faces, uv)
 
 
 def garden(w=160, h=120, spp=64, fov=45.0):
@@ -245,8 +249,8 @@ def shadow(w=128, h=96, spp=64):
 
 
 def meshes(w=320, h=240, spp=64, ply_dir=None):
-    """Three smooth icospheres of 20k triangles and a 125k-triangle bumpy ground; path tracing (depth 2) under
-    a sky and a sun."""
+    """Three smooth icospheres of 20k triangles (plain colours) and a 125k-triangle bumpy textured ground; path
+    tracing (depth 2) under a sky and a sun."""
     T = mi.ScalarTransform4f
     tmp = ply_dir or tempfile.gettempdir()
     ball, ground = icosphere_ply(f"{tmp}/thinlens_suite_ico5.ply"), _grid_ply(f"{tmp}/thinlens_suite_grid250.ply")
@@ -257,7 +261,7 @@ def meshes(w=320, h=240, spp=64, ply_dir=None):
          "ground": {"type": "ply", "filename": ground, "bsdf": _diffuse(_texture(13)),
                     "to_world": T().translate([0, 0, 6]).scale([8, 1, 8])}}
     for k, (c, r) in enumerate((([-1.1, 0.6, 3.6], 0.6), ([0.5, 0.5, 5.0], 0.5), ([1.6, 0.7, 7.5], 0.7))):
-        d[f"ball{k}"] = {"type": "ply", "filename": ball, "bsdf": _diffuse(_texture(14 + k)),
+        d[f"ball{k}"] = {"type": "ply", "filename": ball, "bsdf": _diffuse([0.8, 0.5 - 0.15 * k, 0.2 + 0.2 * k]),
                          "to_world": T().translate(c).scale(r)}
     return d
 
