@@ -13,8 +13,6 @@ blocks is below CHI2_BOUND. With 8 seeds each side a z is roughly t with ~12
 degrees of freedom (mean z^2 ~ 1.2); the figures each test printed are in the
 closing note of the commit that added them.
 """
-import math
-
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -65,16 +63,7 @@ def _check(name, z, scale, scale_se):
 def _self_fd(sc, lens):
     """CRN central differences of dr_thinlens' own render (for scenes the built-in cannot host)."""
     f, a = lens
-
-    def fd(seed):
-        cols = []
-        for h in ((STEPS[0] * f, 0.0), (0.0, STEPS[1] * a)):
-            p = tl.render(sc, focus_dist=f + h[0], defocus_angle=a + h[1], spp=FD_SPP, seed=seed)
-            m = tl.render(sc, focus_dist=f - h[0], defocus_angle=a - h[1], spp=FD_SPP, seed=seed)
-            cols.append((p.astype(np.float64) - m) / (2 * (h[0] + h[1])))
-        tl.set_lens(sc, focus_dist=f, defocus_angle=a)
-        return np.stack(cols, axis=-1)
-    return fd
+    return lambda seed: V.fd_jacobian(sc, f, a, spp=FD_SPP, seed=seed, steps=(STEPS[0] * f, STEPS[1] * a))
 
 
 def _suite_scene(builder, lens):
@@ -143,7 +132,8 @@ def test_pixel_filter():
 @pytest.mark.parametrize("spec", ["box:2", "tent:1", "gaussian:0.5", "blurred-box:0.3", "mitchell", "lanczos:3"])
 def test_gradient_table(spec):
     """mass * E[sign * a] = ∫_0^R -k'(a) a da / ∫k = 1/2 for every symmetric kernel (by parts), and the
-    offsets lie in (0, radius]."""
+    offsets lie in (0, radius]. The table's discretisation error, measured: <= 3e-6 for kernels >= 0,
+    3.8e-4 (mitchell) and 5.3e-4 (lanczos:3, whose sign changes inside a quantile bin); bound 2e-3."""
     pf = filters.parse(spec)
     a, sign, mass = F.gradient_table(pf)
     mid = 0.5 * (a[1:] + a[:-1])  # the table's quantile bins, equally likely
@@ -164,19 +154,19 @@ def test_image_is_renders_and_pinhole_is_zero():
 
 
 def test_noise_falls_as_one_over_sqrt_spp():
-    """Seed-to-seed spread of the flow Jacobian over its norm, pixels, on the path-traced garden: it
-    halves (within 15%) for each 4x spp."""
+    """Seed-to-seed spread of the flow Jacobian on the path-traced garden, pixels, over the norm of the best mean
+    (every run, weighted by its spp: a 3-seed mean at 64 spp would carry its own noise into the norm): it
+    halves for each 4x spp. The ratio's own spread over 3 seeds x 1728 pixels is a few %; bound 10%."""
     lens = (4.2, 2.5)
     sc = _suite_scene(S.garden, lens)
-    rel = []
-    for spp in (64, 256, 1024):
-        js = np.array([tl.jacobian(sc, focus_dist=lens[0], defocus_angle=lens[1], spp=spp, seed=s)[1] for s in range(3)])
-        m = js.mean(0)
-        rel.append(float(np.sqrt(js.var(0, ddof=1).sum() / (m ** 2).sum())))
+    spps = (64, 256, 1024)
+    runs = {spp: np.array([tl.jacobian(sc, focus_dist=lens[0], defocus_angle=lens[1], spp=spp, seed=s)[1]
+                           for s in range(3)]) for spp in spps}
+    best = sum(spp * runs[spp].sum(0) for spp in spps) / (3 * sum(spps))
+    rel = [float(np.sqrt(runs[spp].var(0, ddof=1).sum() / (best ** 2).sum())) for spp in spps]
     ratios = [rel[i] / rel[i + 1] for i in range(2)]
     print(f"\ngarden noise/norm at 64/256/1024 spp: {rel}; ratios {ratios}")
-    assert all(abs(r - 2) < 0.3 for r in ratios), (rel, ratios)
-    assert math.isfinite(rel[-1])
+    assert all(abs(r - 2) < 0.2 for r in ratios), (rel, ratios)
 
 
 def test_splatting_film_takes_ad_with_a_warning():

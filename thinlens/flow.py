@@ -36,7 +36,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .sensor import _matrix
+from .sensor import _matrix, _scalar
 
 #: Most sample lanes (pixels x spp) traced in one pass; more spp go in several passes of their own seeds.
 MAX_LANES = 1 << 22
@@ -186,7 +186,7 @@ def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0):
     """Image (H, W, 3) and ∂image/∂(focus_dist, defocus_angle per degree) (H, W, 3, 2), float32.
 
     ``sensor``: the scene's dr_thinlens with the lens set and a box pixel filter;
-    ``integrator``: any of Mitsuba's ray-sampling integrators (no AD needed).
+    ``integrator``: any of Mitsuba's ray-sampling integrators (its primal only: no AD through it).
     Costs four primal paths per sample: the sample, its rim twin and a pixel
     border pair.
     """
@@ -198,8 +198,7 @@ def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0):
                 dr.opaque(mi.Float, mass))
     film = sensor.film()
     W, H = (int(v) for v in film.crop_size())
-    f = float(np.asarray(dr.detach(sensor.focus_dist)).ravel()[0])
-    angle = float(np.asarray(dr.detach(sensor.defocus_angle)).ravel()[0])
+    f, angle = _scalar(sensor.focus_dist), _scalar(sensor.defocus_angle)
     t = math.tan(angle * _DEG / 2)
     S = _pixel_scale(sensor)
     per_pass = max(1, min(spp, MAX_LANES // (W * H)))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 
-from .camera import set_builtin_lens
+from .camera import is_dr_thinlens, set_builtin_lens, set_lens
 
 
 #: Central-difference steps (focus_dist in world units, defocus_angle in degrees) of the reference.
@@ -16,19 +16,22 @@ FD_STEPS = (0.1, 0.2)
 def fd_jacobian(twin, focus_dist, defocus_angle, spp, seed=0, steps=FD_STEPS) -> np.ndarray:
     """Central finite differences of the built-in thinlens with common random numbers: (H, W, C, 2).
 
-    Both sides of a difference use the same seed, so the same film and lens samples:
+    ``twin``: a scene whose first sensor is Mitsuba's ``thinlens`` (:func:`thinlens.camera.builtin_twin`),
+    or a dr_thinlens scene itself (for what the built-in cannot host: instances, a ``pixel_filter``). Both sides of a difference use the same seed, so the same film and lens samples:
     silhouettes that cross samples between the two renders carry the boundary term,
     the rest differences out to the interior term. Bias is O(step^2).
     """
+    put = ((lambda f, a: set_lens(twin, focus_dist=f, defocus_angle=a)) if is_dr_thinlens(twin.sensors()[0])
+           else (lambda f, a: set_builtin_lens(twin, f, a)))
     cols = []
     for j, hstep in enumerate(steps):
         df, da = (hstep, 0.0) if j == 0 else (0.0, hstep)
-        set_builtin_lens(twin, focus_dist + df, defocus_angle + da)
+        put(focus_dist + df, defocus_angle + da)
         plus = np.array(mi.render(twin, seed=int(seed), spp=int(spp)), dtype=np.float64)
-        set_builtin_lens(twin, focus_dist - df, defocus_angle - da)
+        put(focus_dist - df, defocus_angle - da)
         minus = np.array(mi.render(twin, seed=int(seed), spp=int(spp)), dtype=np.float64)
         cols.append((plus - minus) / (2 * hstep))
-    set_builtin_lens(twin, focus_dist, defocus_angle)
+    put(focus_dist, defocus_angle)
     return np.stack(cols, axis=-1)
 
 
