@@ -7,9 +7,11 @@ Each scene runs in a fresh Python process (as ``scripts/fit_focus.py`` does):
 one render at the scene's settings is timed (best of 5, the RE), then the
 process's first blind fit (JAX traces and compiles its solver steps then;
 Dr.Jit's kernels come from its on-disk cache when this machine has rendered
-the scene before) and ``--warm`` more at other seeds. Targets: Mitsuba's
-``thinlens`` at ``thinlens.benchmarks.TRUTHS`` and 1024 spp. Prints RE per fit, the
-warm median and first / warm median.
+the scene before), the same fit again warm (same seed: the same renders, so
+the difference is what the process paid once), and ``--warm`` more at other
+seeds. Targets: Mitsuba's ``thinlens`` at ``thinlens.benchmarks.TRUTHS`` and
+1024 spp. Prints RE per fit, first / same fit warm, the warm median and
+first / warm median.
 """
 import argparse
 import json
@@ -29,7 +31,7 @@ def one_scene(name: str, warm: int, precision) -> dict:
     target = builtin_target(scene, spp=1024)
     unit = render_seconds(scene, repeats=5)
     fits = []
-    for seed in range(warm + 1):
+    for seed in [0] + list(range(warm + 1)):
         t = time.perf_counter()
         r = tl.fit(scene, target, seed=seed, progress=False, precision=precision)
         fits.append(dict(re=(time.perf_counter() - t) / unit, status=r.status,
@@ -48,8 +50,9 @@ def main(argv=None):
     if args.child:
         print(json.dumps(one_scene(args.child, args.warm, args.precision)))
         return 0
-    print("| scene | first fit (RE) | warm fits (RE) | first / warm median | statuses | largest abs error |")
-    print("|---|---|---|---|---|---|")
+    print("| scene | first fit (RE) | same fit warm (RE) | first / same warm | warm fits, other seeds (RE) | "
+          "first / warm median | statuses | largest abs error |")
+    print("|---|---|---|---|---|---|---|---|")
     for name in args.scenes:
         cmd = [sys.executable, __file__, "--child", name, "--warm", str(args.warm)]
         if args.precision is not None:
@@ -59,10 +62,11 @@ def main(argv=None):
         res = [f["re"] for f in d["fits"]]
         med = statistics.median(res[1:])
         err = max(abs(e) for f in d["fits"] for e in f["err"])
-        print(f"| {name} | {res[0]:.1f} | {', '.join(f'{x:.1f}' for x in res[1:])} (median {med:.1f}) | "
-              f"{res[0] / med:.2f} | {', '.join(sorted({f['status'] for f in d['fits']}))} | {100 * err:.2f}% |",
+        print(f"| {name} | {res[0]:.1f} | {res[1]:.1f} | {res[0] / res[1]:.2f} | {', '.join(f'{x:.1f}' for x in res[2:])} "
+              f"(median of all warm {med:.1f}) | {res[0] / med:.2f} | "
+              f"{', '.join(sorted({f['status'] for f in d['fits']}))} | {100 * err:.2f}% |", flush=True)
+        print(f"|   stages (RE), first / same fit warm: | {d['fits'][0]['stages']} / {d['fits'][1]['stages']} |||||||",
               flush=True)
-        print(f"|   stages (RE), warm: | {d['fits'][-1]['stages']} |||||", flush=True)
     return 0
 
 

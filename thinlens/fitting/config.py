@@ -45,7 +45,10 @@ class FitConfig:
     ``drop_ratio`` (the ratio keeps twins, whose losses differ by a few
     percent, when another renderer's target leaves a large common misfit).
     ``same_root``: iterates closer than this (internal units: relative inverse
-    focus, log tan) are one root. ``max_move``: the longest Newton step
+    focus, log tan) are one root. ``twin_misfit``: the best refined start's
+    twins (lenses whose blur over the scene's depths is within this relative
+    RMS of its own, :mod:`thinlens.fitting.twins`) are refined too where no
+    start reached them (0: never). ``max_move``: the longest Newton step
     (internal units), so that one noisy Jacobian cannot throw the iterate away.
     ``lm_step0``: Levenberg-Marquardt's first trust-region step 1/lambda_0 on
     residuals scaled to J^T J ~ 2 (optimistix's 1 damped the weak direction of
@@ -75,6 +78,7 @@ class FitConfig:
     drop_ratio: float = 1.25
     drop_se: float = 3.0
     same_root: float = 5e-2
+    twin_misfit: float = 0.2
     max_move: float = 0.5
     lm_step0: float = 10.0
     blur_z: float = 5.0

@@ -104,7 +104,7 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, method=jacobian, seed=seed,
                          solver=solver, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config, blur=blur,
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
-        z = _refine_starts(full, starts, stages, p, seed, run, coords, renderer)
+        z = _refine_starts(full, starts, stages, p, seed, run, coords, renderer, depths)
         z, ok, msg, spp_used = _final(full, z, stages, p, run)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):

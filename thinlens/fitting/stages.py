@@ -19,8 +19,9 @@ from .ranking import _rank, _rank_gap
 from .result import PARAMS
 from .run import Run, _seeds
 from .search import global_search
-from .solve import moved_less_than, solve
+from .solve import _dist, moved_less_than, solve
 from .stopping import within_noise
+from .twins import twins
 from .uncertainty import covariance, pair_variance
 
 
@@ -172,22 +173,35 @@ def _starts(p: _Problem, full: Level, coords, depth_range, renderer, seed, run) 
     return found.starts
 
 
-def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, renderer):
-    """The starts at full resolution and spp/4 with common seeds; the best by the corrected loss (its runner-up
-    named in a warning when within noise)."""
+def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, renderer, depths):
+    """The starts at full resolution and spp/4 with common seeds, then the twin of the best end (the lens
+    that blurs the scene's depths alike, :mod:`.twins`) where no start reached it; the best by the
+    corrected loss (its runner-up named in a warning when within noise)."""
     spp_b = max(8, p.spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
     cfg = p.config
     zs, floor, scored = [], None, []
-    for ci, z in enumerate(starts):
-        zr, ok_b, _ = stages.refine(full, z, spp_b, 20, f"refine{ci}", frac=cfg.refine_frac,
+
+    def one(z, name):
+        nonlocal floor
+        zr, ok_b, _ = stages.refine(full, z, spp_b, 20, name, frac=cfg.refine_frac,
                                     one_step=cfg.refine_step, floor=floor, ends=zs)
         if zr is None:
-            continue
+            return
         zs.append(zr)
         pl = run.pair_loss(full)
         scored.append(run.pair_terms(full) if ok_b else None)
         if pl is not None and (floor is None or pl[0] < floor[0]):
             floor = pl
+            best[0] = len(zs) - 1
+
+    best = [0]
+    for ci, z in enumerate(starts):
+        one(z, f"refine{ci}")
+    if zs and cfg.twin_misfit:
+        for ti, tw in enumerate(twins(depths, *coords.to_lens_np(zs[best[0]]), max_misfit=cfg.twin_misfit)):
+            zt = np.asarray(coords.to_internal(tw.focus_dist, tw.defocus_angle), dtype=np.float64)
+            if not any(_dist(zt, e) < cfg.same_root for e in zs):
+                one(zt, f"twin{ti}")
     if not zs:
         return starts[0]
     if len(zs) == 1:
