@@ -169,15 +169,17 @@ def test_noise_falls_as_one_over_sqrt_spp():
     assert all(abs(r - 2) < 0.2 for r in ratios), (rel, ratios)
 
 
-def test_splatting_film_takes_ad_with_a_warning():
-    """A film whose own rfilter splats (Mitsuba's default gaussian) is not the flow's pixel integral: the
-    Jacobian comes from method="ad", and says so."""
+def test_a_splatting_film_is_not_the_flows():
+    """A film whose own rfilter splats (Mitsuba's default gaussian) is not the flow's pixel integral: jacobian()
+    takes method="ad" there. The warning it gives and that Jacobian against finite differences are checked in
+    test_render's path-integrator test on a gaussian film (one AD film kernel for the suite: the first AD
+    Jacobian on a splatting film after a fit in the process compiled for 57-99 s here)."""
+    from thinlens.render import flow_applies
     d = {"type": "scene", "integrator": {"type": "direct"},
          "sensor": {"type": "perspective", "fov": 40.0, "film": {"type": "hdrfilm", "width": 24, "height": 16},
                     "sampler": {"type": "independent", "sample_count": 8}},
          "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.5}},
          "ball": {"type": "sphere", "center": [0, 0, 5], "radius": 1.0}}
-    sc = tl.load_scene(d, focus_dist=4.0, defocus_angle=3.0)
-    with pytest.warns(UserWarning, match="cannot stand for this scene.*GaussianFilter.*using 'ad'"):
-        _, jac = tl.jacobian(sc, focus_dist=4.0, defocus_angle=3.0, spp=8, seed=0)
-    assert np.all(np.isfinite(jac)) and np.abs(jac).max() > 0
+    assert not flow_applies(tl.load_scene(d, focus_dist=4.0, defocus_angle=3.0))
+    d["sensor"]["film"]["rfilter"] = {"type": "box"}
+    assert flow_applies(tl.load_scene(d, focus_dist=4.0, defocus_angle=3.0))

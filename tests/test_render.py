@@ -143,10 +143,12 @@ def test_jacobian_through_the_path_integrator_matches_finite_differences(example
     """The path integrator's symbolic loop: a second forward traversal through its traced graph
     crashed Dr.Jit 1.5 (segfault); each tangent now has its own trace (same seed).
 
-    Interior term only, on the texture plane (no silhouettes), central differences at the same
-    seed (common random numbers): measured relative |J - FD| 0.013 / 0.015 (box, 48x32, 32 spp)
-    and 0.022 / 0.022 (gaussian, the film path, 24x16, 16 spp: its cost is tracing the path
-    loop once per tangent, 84 s alone on two cores whatever the size); h = 4e-3.
+    The AD method (the gaussian film: from the default method, which cannot stand for a splatting
+    film, with a warning) on the texture plane (no silhouettes), central differences at the same
+    seed (common random numbers): measured relative |J - FD| 0.013 / 0.014 (box, 48x32, 32 spp)
+    and 0.022 / 0.022 (gaussian, the film path, 24x16, 16 spp: its cost is compiling the AD path
+    kernel, 84-144 s on two cores where Dr.Jit's cache lacks it, as in the full suite, 0.3 s
+    where it has it); h = 4e-3.
     """
     import mitsuba as mi
 
@@ -157,7 +159,11 @@ def test_jacobian_through_the_path_integrator_matches_finite_differences(example
         film = {"type": "hdrfilm", "width": w, "height": h_px, "rfilter": {"type": rfilter}}
         scene = tl.load_scene(with_sensor(scene, camera_dict(scene, film=film)))
     integ = mi.load_dict({"type": "path", "max_depth": 3})
-    _, J = tl.jacobian(scene, focus_dist=4, defocus_angle=3, spp=spp, seed=1, integrator=integ, edges=False)
+    if rfilter == "box":
+        _, J = tl.jacobian(scene, focus_dist=4, defocus_angle=3, spp=spp, seed=1, integrator=integ, edges=False)
+    else:  # the default method on a splatting film: the flow cannot stand for it, "ad" with a warning
+        with pytest.warns(UserWarning, match="cannot stand for this scene.*GaussianFilter.*using 'ad'"):
+            _, J = tl.jacobian(scene, focus_dist=4, defocus_angle=3, spp=spp, seed=1, integrator=integ)
 
     def r(f, a):
         return tl.render(scene, focus_dist=f, defocus_angle=a, spp=spp, seed=1, integrator=integ)
