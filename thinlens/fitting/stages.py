@@ -179,10 +179,10 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
     corrected loss (its runner-up named in a warning when within noise)."""
     spp_b = max(8, p.spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
     cfg = p.config
-    zs, floor, scored = [], None, []
+    zs, floor, scored, best = [], None, [], 0
 
     def one(z, name):
-        nonlocal floor
+        nonlocal floor, best
         zr, ok_b, _ = stages.refine(full, z, spp_b, 20, name, frac=cfg.refine_frac,
                                     one_step=cfg.refine_step, floor=floor, ends=zs)
         if zr is None:
@@ -191,15 +191,13 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
         pl = run.pair_loss(full)
         scored.append(run.pair_terms(full) if ok_b else None)
         if pl is not None and (floor is None or pl[0] < floor[0]):
-            floor = pl
-            best[0] = len(zs) - 1
+            floor, best = pl, len(zs) - 1
 
-    best = [0]
     for ci, z in enumerate(starts):
         one(z, f"refine{ci}")
     if zs and cfg.twin_misfit:
-        for ti, tw in enumerate(twins(depths, *coords.to_lens_np(zs[best[0]]), max_misfit=cfg.twin_misfit)):
-            zt = np.asarray(coords.to_internal(tw.focus_dist, tw.defocus_angle), dtype=np.float64)
+        for ti, tw in enumerate(twins(depths, *coords.to_lens_np(zs[best]), max_misfit=cfg.twin_misfit)):
+            zt = coords.to_internal(tw.focus_dist, tw.defocus_angle)
             if not any(_dist(zt, e) < cfg.same_root for e in zs):
                 one(zt, f"twin{ti}")
     if not zs:

@@ -15,9 +15,10 @@ for each focus on a fine scan, the aperture whose profile is nearest in the
 least-squares sense over the visible depths; its misfit is the RMS of the
 difference over the RMS of the lens' own profile. A local minimum of that
 misfit is a twin when it is within ``max_misfit`` and, between it and the lens,
-the misfit rises by ``max_misfit`` or more (a basin of its own). On the examples and the fit suite the one real
-twin (box_wall's, across the box) has a misfit of 0.05, and every other
-local minimum 0.39 or more (docs/fit.md, "Twins").
+the misfit rises by ``max_misfit`` or more (a basin of its own). On the
+examples and the fit suite the one real twin (box_wall's, across the box) has
+a misfit of 0.05, and every other local minimum 0.39 or more, but for a single
+plane's (0 everywhere, no ridge) (docs/fit.md, "Twins").
 """
 from __future__ import annotations
 
@@ -42,23 +43,36 @@ def blur_profile(depths, focus_dist: float, defocus_angle: float) -> np.ndarray:
     return math.tan(math.radians(defocus_angle) / 2) * np.abs(1.0 - focus_dist / z)
 
 
+def _depth_bins(z, bins: int = 512):
+    """The depths as (depth, weight) of ``bins`` cells linear in inverse depth: each cell's mean inverse depth
+    and its count (empty cells dropped). Two clusters of depths stay two points exactly."""
+    u = 1.0 / z
+    count, edges = np.histogram(u, bins=bins)
+    total, _ = np.histogram(u, bins=edges, weights=u)
+    keep = count > 0
+    return count[keep] / total[keep], count[keep].astype(np.float64)
+
+
 def misfit_scan(depths, focus_dist: float, defocus_angle: float, n: int = 4000):
     """(focus, aperture, misfit) along a scan of ``n`` foci: per focus the least-squares aperture (degrees)
-    and its relative RMS profile misfit. Focus from 0.3x the nearest to 30x the farthest depth (2nd and 98th
-    percentiles), linear in inverse focus. None when the depths or the lens give no profile."""
+    and its relative RMS profile misfit over the depths (binned in inverse depth, :func:`_depth_bins`).
+    Focus from 0.3x the nearest to 30x the farthest depth (2nd and 98th percentiles), linear in inverse
+    focus. None when the depths or the lens give no profile."""
     z = np.asarray(depths, dtype=np.float64)
     z = z[np.isfinite(z) & (z > 0)]
     if len(z) < 2 or not (focus_dist > 0 and 0 < defocus_angle < 180):
         return None
-    beta = blur_profile(z, focus_dist, defocus_angle)
-    norm = float(np.sum(beta * beta))
-    if norm <= 0:
+    zb, w = _depth_bins(z)
+    beta = blur_profile(zb, focus_dist, defocus_angle)
+    bb = float(np.sum(w * beta * beta))
+    if bb <= 0:
         return None
     z_lo, z_hi = np.percentile(z, 2), np.percentile(z, 98)
     q = np.linspace(1 / (30 * z_hi), 1 / (0.3 * z_lo), n)           # inverse focus
-    a = np.abs(1.0 - 1.0 / (q[:, None] * z[None, :]))              # (n, depths): the V of unit aperture
-    tan = (a @ beta) / np.maximum(np.sum(a * a, axis=1), 1e-300)   # least-squares aperture per focus
-    misfit = np.sqrt(np.maximum(np.sum((tan[:, None] * a - beta) ** 2, axis=1), 0) / norm)
+    a = np.abs(1.0 - 1.0 / (q[:, None] * zb[None, :]))             # (n, bins): the V of unit aperture
+    ab, aa = a @ (w * beta), np.maximum((a * a) @ w, 1e-300)
+    tan = ab / aa                                                   # least-squares aperture per focus
+    misfit = np.sqrt(np.clip(1.0 - ab * ab / (aa * bb), 0.0, None))  # min_t |t a - beta|_w / |beta|_w
     return 1 / q, np.degrees(2 * np.arctan(tan)), misfit
 
 
