@@ -69,9 +69,11 @@ def scale_error(j, fd, fd_se, se):
 
     The regression of J - FD on FD over blocks (rows of (n, 2) arrays), corrected for the reference's own
     noise (fd_se, per block): without it the noise in FD's square would bias the scale towards -1 where
-    FD is noisy (regression dilution). ``se``: the combined standard error of J - FD per block.
+    FD is noisy (regression dilution). ``se``: the combined standard error of J - FD per block. NaN where
+    FD's square is no larger than its noise.
     """
     noise = (fd_se ** 2).sum(0)
     ff = (fd ** 2).sum(0) - noise
+    ff = np.where(ff > 0, ff, np.nan)  # the reference is all noise: no scale to estimate
     scale = (((j - fd) * fd).sum(0) + noise) / ff
     return scale, np.sqrt((se ** 2 * fd ** 2).sum(0)) / ff

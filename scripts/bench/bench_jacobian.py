@@ -27,34 +27,12 @@ os.environ.setdefault("THINLENS_SKIP_PROBE", "1")
 
 import numpy as np  # noqa: E402
 
+from thinlens.benchmarks import JACOBIAN_SCENES as ALL, jacobian_scene  # noqa: E402
+
 HERE = Path(__file__).resolve()
-EXAMPLES = HERE.parents[2] / "examples"
 
-#: name -> (builder or example, lens, (width, height), what)
-SCENES = {
-    "spheres": ("spheres", (6.5, 3.0), (256, 192), "example: silhouettes (direct)"),
-    "box_wall": ("box_wall", (8.0, 3.0), (256, 192), "example: mesh cube before a wall"),
-    "tilted_plane": ("tilted_plane", (5.0, 4.0), (256, 192), "example: textured plane"),
-    "garden": ("garden", (4.2, 2.5), (160, 120), "path depth 3, sky + sun"),
-    "interior": ("interior", (2.6, 4.0), (128, 96), "area light, path depth 6"),
-    "shapes": ("shapes", (3.1, 3.0), (160, 120), "cylinder, PLY torus, cube; point light"),
-    "shadow": ("shadow", (3.5, 2.5), (128, 96), "hard shadows"),
-    "cover": ("cover", (10.3, 0.6), (160, 90), "envmap, path depth 4"),
-    "cycles": ("cycles", (5.2, 2.2), (96, 72), "Blender scene, 61k-triangle meshes"),
-    "meshes": ("meshes", (4.2, 2.5), (320, 240), "3 x 20k-triangle icospheres, 125k-triangle ground, path depth 2"),
-}
-
-
-def _scene(name, spp):
-    import thinlens as tl
-    from thinlens import suite as S
-    key, (f, a), (w, h), _ = SCENES[name]
-    if (EXAMPLES / f"{key}.xml").exists():
-        return tl.load_scene(EXAMPLES / f"{key}.xml", width=w, height=h, spp=spp, focus_dist=f, defocus_angle=a)
-    d = getattr(S, key)(w=w, h=h, spp=spp)
-    if isinstance(d, dict):
-        return tl.load_scene(d, focus_dist=f, defocus_angle=a)
-    return tl.load_scene(d, width=w, height=h, spp=spp, focus_dist=f, defocus_angle=a)
+#: The scenes timed by default (of ``thinlens.benchmarks.JACOBIAN_SCENES``, at their own sizes).
+SCENES = ("spheres", "box_wall", "tilted_plane", "garden", "interior", "shapes", "shadow", "cover", "cycles", "meshes")
 
 
 def _noise(js):
@@ -66,8 +44,8 @@ def _noise(js):
 def measure(name, spp, repeat, seeds, with_ad):
     """One scene, in this process: seconds and noise per method (a dict)."""
     import thinlens as tl
-    sc = _scene(name, spp)
-    f, a = SCENES[name][1]
+    sc = jacobian_scene(name, spp)
+    f, a = ALL[name][1]
     fns = {"render": lambda s: tl.render(sc, spp=spp, seed=s, focus_dist=f, defocus_angle=a),
            "flow": lambda s: tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=s, method="flow")}
     if with_ad:
@@ -80,7 +58,7 @@ def measure(name, spp, repeat, seeds, with_ad):
             t = time.perf_counter()
             fn(1 + r)
             ts[k].append(time.perf_counter() - t)
-    out = dict(scene=name, spp=spp, width=SCENES[name][2][0], height=SCENES[name][2][1],
+    out = dict(scene=name, spp=spp, width=ALL[name][2][0], height=ALL[name][2][1],
                render_s=min(ts["render"]))
     for k in fns:
         if k == "render":
@@ -111,8 +89,8 @@ def main(argv=None):
         return
     rows = []
     for name in [s for s in a.scenes.split(",") if s]:
-        if name not in SCENES:
-            ap.error(f"--scenes: unknown scene {name!r}; expected some of {', '.join(SCENES)}")
+        if name not in ALL:
+            ap.error(f"--scenes: unknown scene {name!r}; expected some of {', '.join(ALL)}")
         cmd = [sys.executable, str(HERE), "--one", name, "--spp", str(a.spp), "--repeat", str(a.repeat),
                "--seeds", str(a.seeds)] + (["--no-ad"] if a.no_ad else [])
         p = subprocess.run(cmd, capture_output=True, text=True)

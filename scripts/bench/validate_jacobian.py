@@ -36,42 +36,13 @@ os.environ.setdefault("THINLENS_SKIP_PROBE", "1")
 import numpy as np  # noqa: E402
 
 import thinlens as tl  # noqa: E402
-from thinlens import camera as C, suite as S, validation as V  # noqa: E402
+from thinlens import camera as C, validation as V  # noqa: E402
+from thinlens.benchmarks import JACOBIAN_SCENES, jacobian_scene  # noqa: E402
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 BLOCK = 8
 SPPS = (256, 1024, 4096)
 PARAMS = ("focus_dist", "angle")
-
-
-def _example(name):
-    return lambda w, h, spp: tl.load_scene(EXAMPLES / f"{name}.xml", width=w, height=h, spp=spp)
-
-
-def _suite(builder, **kw):
-    def make(w, h, spp):
-        d = builder(w=w, h=h, spp=spp, **kw)
-        return tl.load_scene(d) if isinstance(d, dict) else tl.load_scene(d, width=w, height=h, spp=spp)
-    return make
-
-
-#: name -> (scene maker (w, h, spp), lens, aspect h/w, what it stands for)
-SCENES = {
-    "spheres": (_example("spheres"), (6.5, 3.0), 0.75, "example: spheres, silhouettes (direct)"),
-    "box_wall": (_example("box_wall"), (8.0, 3.0), 0.75, "example: mesh cube before a wall (direct)"),
-    "tilted_plane": (_example("tilted_plane"), (5.0, 4.0), 0.75, "example: textured plane at 50 deg"),
-    "single_plane": (_example("single_plane"), (3.0, 3.0), 0.75, "example: one fronto-parallel plane"),
-    "garden": (_suite(S.garden), (4.2, 2.5), 0.75, "path depth 3, sky + sun, spheres on the ground"),
-    "cover": (_suite(S.cover), (10.3, 0.6), 0.5625, "path depth 4, envmap, fov_y 20, rough conductor"),
-    "interior": (_suite(S.interior), (2.6, 4.0), 0.75, "Cornell-like room, area light, path depth 6"),
-    "shapes": (_suite(S.shapes), (3.1, 3.0), 0.75, "cylinder, smooth PLY torus, cube; point light"),
-    "wide": (_suite(S.wide), (2.3, 2.2), 0.75, "fov 70, cubes and spheres"),
-    "macro": (_suite(S.garden), (0.93, 9.0), 0.75, "garden, focus 0.93, 9 deg: blur of tens of px"),
-    "subtle": (_suite(S.garden), (5.3, 0.55), 0.75, "garden, blur under 1 px"),
-    "shadow": (_suite(S.shadow), (3.5, 2.5), 0.75, "hard shadows of a point light are the image's structure"),
-    "cycles": (_suite(S.cycles), (5.2, 2.2), 0.75, "Blender scene: 61k-triangle meshes"),
-    "meshes": (_suite(S.meshes), (4.2, 2.5), 0.75, "3 x 20k-triangle icospheres, 125k-triangle ground, path depth 2"),
-}
+SCENES = JACOBIAN_SCENES
 
 
 def blocks(j: np.ndarray) -> np.ndarray:
@@ -97,11 +68,10 @@ def noise(js, ref):
 
 
 def run(name, a):
-    make, (f, ang), aspect, what = SCENES[name]
+    _, (f, ang), (w0, h0), what = SCENES[name]
     w = a.width
-    h = max(BLOCK, int(round(w * aspect / BLOCK)) * BLOCK)
-    sc = make(w, h, 64)
-    tl.set_lens(sc, focus_dist=f, defocus_angle=ang)
+    h = max(BLOCK, int(round(w * h0 / w0 / BLOCK)) * BLOCK)
+    sc = jacobian_scene(name, 64, w, h)
     twin = C.builtin_twin(sc)
     steps = (0.02 * f, 0.04 * ang)
     t0 = time.perf_counter()
