@@ -27,7 +27,11 @@ The data's way through :func:`fit`:
    when the runner-up is within noise), ending at its first step shorter
    than ``FitConfig.refine_step`` Monte Carlo standard errors
    (:func:`monte_carlo_covariance`).
-6. **Final stage** at the fit's spp with fresh seeds, ending at its first
+6. **Final stage** with noise weights (:mod:`.weights`: each pixel's
+   residual and Jacobian weighted by 1/sigma, sigma^2 its local variance
+   from a pilot pair at the refined lens: generalised least squares, so
+   that the noisiest pixels of a path-traced image no longer set the
+   stderr), at the fit's spp with fresh seeds, ending at its first
    Newton step shorter than ``FitConfig.one_step`` standard errors (the
    point that step reaches is the result: the one-step estimator); then at
    more spp while the stderrs miss ``precision`` (their Monte Carlo part
@@ -77,7 +81,7 @@ The modules, in the data's order: ``checks`` (input) -> ``scene`` (depths,
 integrator) -> ``coords`` -> ``level`` (target, mask, exposure) -> ``search``
 (global stage) -> ``objectives`` and ``solve`` (optimistix, compiled once per
 shape; ``stopping``: when a stage has settled) -> ``ranking`` ->
-``uncertainty`` -> ``diagnostics`` -> ``result``; ``stages`` holds the
+``weights`` (the final stage's noise weights) -> ``uncertainty`` -> ``diagnostics`` -> ``result``; ``stages`` holds the
 steps and ``pipeline`` the function :func:`fit` that runs them; ``run`` the
 book-keeping they share, ``config`` the settings; ``target_blur`` the loop
 of fits with ``target_filter="estimate"`` (the target's unknown filter as a

@@ -57,6 +57,11 @@ class FitConfig:
     (another pixel filter) is beyond this many standard errors (under a
     correct model it is centred, with sd about 1.4 on the examples).
 
+    ``noise_weights``: the final stage weighs each pixel by 1/sigma, sigma^2
+    its renders' local variance from a pilot pair at the refined lens, over a
+    (2 ``noise_radius`` + 1)^2 window, floored at ``noise_floor`` times its
+    mean (:mod:`thinlens.fitting.weights`; False: every pixel alike).
+
     With ``target_filter="estimate"`` (:mod:`thinlens.fitting.target_blur`):
     ``blur_fits``, the most fits of the lens with the target's blur s
     updated between them; ``blur_settle``: s has settled when its step is
@@ -85,6 +90,9 @@ class FitConfig:
     blur_fits: int = 6
     blur_settle: float = 0.5
     blur_evidence: float = 2.0
+    noise_weights: bool = True
+    noise_radius: int = 2
+    noise_floor: float = 0.3
 
     def __post_init__(self):
         if self.search is None:
@@ -93,5 +101,8 @@ class FitConfig:
             raise ValueError(f"precision must be in [0, 1) (a relative stderr), got {self.precision!r}")
         if int(self.blur_fits) < 1:
             raise ValueError(f"blur_fits must be >= 1, got {self.blur_fits!r}")
+        if int(self.noise_radius) < 0 or not self.noise_floor > 0:
+            raise ValueError(f"noise_radius must be >= 0 and noise_floor > 0, got {self.noise_radius!r}, "
+                             f"{self.noise_floor!r}")
         if int(self.max_spp_factor) < 1:
             raise ValueError(f"max_spp_factor must be >= 1, got {self.max_spp_factor!r}")

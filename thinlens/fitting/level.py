@@ -32,13 +32,13 @@ def gains(imgs, target, weight, xp=np):
 class Level:
     scene: object
     target: np.ndarray      # (h, w, c) float64, masked pixels zero
-    weight: np.ndarray      # (h, w, 1) float64, 1 for used pixels, 0 otherwise
+    weight: np.ndarray      # (h, w, 1) float64, 0 for unused pixels; 1 for used ones, or their noise weights
     factor: int
     fit_gain: bool = True   # exposure="fit"
 
     @property
     def n_used(self) -> float:
-        return float(self.weight.sum()) * self.target.shape[-1]
+        return float(np.count_nonzero(self.weight)) * self.target.shape[-1]
 
     def gain(self, imgs) -> np.ndarray:
         """:func:`gains` of one render or a pair (ones with exposure fixed)."""

@@ -21,7 +21,7 @@ from .result import FitResult
 from .run import Run
 from .scene import _max_blur_px, choose_integrator, scene_depths
 from .stages import (_corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _Stages, _starts,
-                     _status, _uncertainty, warm_up)
+                     _status, _uncertainty, _weighted, warm_up)
 from .target_blur import ESTIMATE, estimate_target_filter
 
 
@@ -105,6 +105,7 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
                          solver=solver, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config, blur=blur,
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
         z = _refine_starts(full, starts, stages, p, seed, run, coords, renderer, depths)
+        full = _weighted(full, z, coords, p, seed, run, renderer)
         z, ok, msg, spp_used = _final(full, z, stages, p, run)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):

@@ -23,6 +23,7 @@ from .solve import _dist, moved_less_than, solve
 from .stopping import within_noise
 from .twins import twins
 from .uncertainty import covariance, pair_variance
+from .weights import noise_weights
 
 
 def warm_up(level, coords, rtol, atol):
@@ -223,6 +224,20 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
     return ranked[0][1]
 
 
+def _weighted(full, z, coords, p: _Problem, seed, run, renderer) -> Level:
+    """``full`` with the noise weights of :mod:`.weights` from a pilot pair at the refined lens ``z`` (two renders
+    of spp/2, seeds of their own), or ``full`` itself with ``FitConfig.noise_weights`` off."""
+    cfg = p.config
+    if not cfg.noise_weights:
+        return full
+    f, a = coords.to_lens_np(z)
+    spp = max(2, p.spp // 2)
+    pair = np.stack([renderer.render(f, a, _seeds(seed, 70 + i), spp) for i in (0, 1)])
+    run.renders += 2
+    w = full.weight * noise_weights(pair, full.weight, radius=cfg.noise_radius, floor=cfg.noise_floor)
+    return Level(full.scene, full.target, w, full.factor, full.fit_gain)
+
+
 def _final(full, z, stages, p: _Problem, run):
     """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met.
 
@@ -288,8 +303,8 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) 
         run.renders += 3
         gain = full.gain(img)
         jac, jac2 = (j.astype(np.float64) * gain[:, None] for j in (jac, jac2))
-        cov = covariance(jac, full.residual(img), p.weight, jac2)
-        gram = np.einsum("hwck,hwcl->kl", jac * p.weight[..., None], jac2 * p.weight[..., None])
+        cov = covariance(jac, full.residual(img), full.weight, jac2)
+        gram = np.einsum("hwck,hwcl->kl", jac * full.weight[..., None], jac2 * full.weight[..., None])
         gram = 0.5 * (gram + gram.T)
     se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
     blur_z = _blur_warning(run, full, p.warnings, p.config.blur_z) if paired else None  # needs the final pair

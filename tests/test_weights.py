@@ -1,0 +1,54 @@
+"""Noise weights (thinlens.fitting.weights): 1/sigma from a pilot pair, floored, normalised, zero off the mask."""
+import numpy as np
+import pytest
+
+from thinlens.fitting.weights import noise_weights
+
+
+def _pair(sigma, seed=0, channels=3):
+    rng = np.random.default_rng(seed)
+    h, w = sigma.shape
+    return 0.5 + sigma[None, ..., None] * rng.standard_normal((2, h, w, channels))
+
+
+def test_weights_follow_the_local_noise():
+    # left half 10x the noise of the right: weights 1/sigma, a ratio of 10 within the window's noise
+    # (5x5 px x 3 channels = 75 squared differences a pixel: about 16% relative sd of the variance, 8% of sigma)
+    sigma = np.ones((48, 64))
+    sigma[:, :32] = 10.0
+    w = noise_weights(_pair(sigma), np.ones((48, 64, 1)), radius=2, floor=1e-6)[..., 0]
+    ratio = np.median(w[:, 40:]) / np.median(w[:, :24])
+    assert ratio == pytest.approx(10.0, rel=0.05)
+    assert np.mean(w ** 2) == pytest.approx(1.0)
+
+
+def test_uniform_noise_gives_uniform_weights():
+    w = noise_weights(_pair(np.full((48, 64), 0.3), seed=1), np.ones((48, 64, 1)))[..., 0]
+    assert np.mean(w ** 2) == pytest.approx(1.0)
+    assert np.std(w) < 0.15  # the window's noise only: 8% relative sd expected
+
+
+def test_a_noiseless_region_is_floored_and_the_mask_kept():
+    sigma = np.ones((48, 64))
+    sigma[:, :32] = 0.0  # a flat sky: no noise at all
+    mask = np.ones((48, 64, 1))
+    mask[:8] = 0
+    w = noise_weights(_pair(sigma, seed=2), mask, radius=1, floor=0.1)[..., 0]
+    assert np.all(w[:8] == 0)
+    used = mask[..., 0] > 0
+    assert np.mean(w[used] ** 2) == pytest.approx(1.0)
+    # the floor: variance at least 0.1 x the mean (0.5 over the used pixels): sigma^-1 at most sqrt(20) x ...
+    noisy, quiet = np.median(w[8:, 40:]), np.max(w[8:, :28])
+    assert quiet / noisy == pytest.approx(np.sqrt(1.0 / 0.05), rel=0.1)
+
+
+def test_noiseless_renders_weigh_every_used_pixel_alike():
+    pair = np.full((2, 16, 16, 3), 0.25)
+    mask = np.ones((16, 16, 1))
+    mask[0] = 0
+    assert np.array_equal(noise_weights(pair, mask), mask)
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="floor"):
+        noise_weights(np.zeros((2, 8, 8, 3)), np.ones((8, 8)), floor=0.0)
