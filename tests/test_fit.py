@@ -131,7 +131,8 @@ def test_result_fields_and_history(small, tmp_path):
     assert list(d) == ["focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "status",
                        "message", "warnings", "covariance", "gains", "blur_z", "corner_z", "loss", "precision",
                        "precision_met", "spp", "target_filter", "target_blur", "target_blur_stderr",
-                       "filter_shape_z", "stages", "history", "renders", "wall_time_s"]
+                       "filter_shape_z", "weights", "weights_gap_z", "stages", "history", "renders", "wall_time_s"]
+    assert d["weights"] in ("noise", "flat") and (d["weights_gap_z"] is None or d["weights_gap_z"] >= 0)
     assert d["status"] in ("converged", "undetermined", "failed") and (d["status"] == "converged") == r.converged
     assert np.allclose(np.sqrt(np.diag(d["covariance"])), [r.focus_dist_stderr, r.defocus_angle_stderr])
     assert sum(st["renders"] for st in d["stages"]) == d["history"][-1]["renders"]
@@ -373,3 +374,22 @@ def test_noise_covariance_leaves_out_the_misfit_that_the_sandwich_carries():
     assert np.allclose(np.diag(noise0), np.diag(sand0), rtol=0.5)
     assert np.all(np.diag(sand1) > 100 * np.diag(sand0))
     assert np.all(np.diag(noise1) < 5 * np.diag(noise0))
+
+
+def test_noise_weights_shrink_the_stderr_where_the_noise_is_uneven():
+    """FitConfig(noise_weights=True) on the tilted plane (256x192, 64 spp, from init): the stderr over the
+    flat fit's was 0.74-0.77 (focus_dist) and 0.79-0.81 (defocus_angle) over target seeds 4242 and 777 and
+    fit seeds 0 and 1, each estimate within 1.8 of its stderrs; the bound 0.9 leaves that spread 5x."""
+    scene = tl.load_scene(example_path("tilted_plane"), spp=64)  # 256x192: at 128x96 the ratio was 0.8-0.9
+    truth = (3.5, 2.5)
+    target = builtin_target(scene, *truth, spp=2048)
+    flat = tl.fit(scene, target, init=(3.6, 2.4), progress=False, config=tl.FitConfig(precision=None))
+    weighted = tl.fit(scene, target, init=(3.6, 2.4), progress=False,
+                      config=tl.FitConfig(precision=None, noise_weights=True))
+    assert flat.weights == "flat" and weighted.weights == "noise" and weighted.weights_gap_z is not None
+    for r in (flat, weighted):
+        assert r.status == "converged"
+        assert abs(r.focus_dist - truth[0]) < 4 * r.focus_dist_stderr
+        assert abs(r.defocus_angle - truth[1]) < 4 * r.defocus_angle_stderr
+    assert weighted.focus_dist_stderr < 0.9 * flat.focus_dist_stderr
+    assert weighted.defocus_angle_stderr < 0.9 * flat.defocus_angle_stderr

@@ -52,3 +52,43 @@ def test_noiseless_renders_weigh_every_used_pixel_alike():
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="floor"):
         noise_weights(np.zeros((2, 8, 8, 3)), np.ones((8, 8)), floor=0.0)
+
+
+def _linear_pair(rng, sigma, misfit=None):
+    """Arrays of _pair_arrays for a linear model at its root: Jacobians J̄ + noise, residuals sigma x noise (+ misfit)."""
+    h, w = sigma.shape
+    jbar = rng.standard_normal((h, w, 1, 2))
+    Ja, Jb = (jbar + 0.3 * rng.standard_normal(jbar.shape) for _ in range(2))
+    ra, rb = (sigma[..., None] * rng.standard_normal((h, w, 1)) for _ in range(2))
+    if misfit is not None:
+        ra, rb = ra + misfit(jbar), rb + misfit(jbar)
+    return Ja, Jb, ra, rb
+
+
+def _weigh(arrays, wgt):
+    Ja, Jb, ra, rb = arrays
+    return Ja * wgt[..., None, None], Jb * wgt[..., None, None], ra * wgt[..., None], rb * wgt[..., None]
+
+
+def test_the_weighting_gap_is_noise_where_the_model_holds_and_large_where_it_does_not():
+    from thinlens.fitting.uncertainty import weighting_gap
+    rng = np.random.default_rng(5)
+    sigma = np.ones((64, 64))
+    sigma[:, :32] = 8.0
+    wgt = 1.0 / sigma
+    z = []
+    for _ in range(200):
+        flat = _linear_pair(rng, sigma)
+        gap, cov = weighting_gap(flat, _weigh(flat, wgt), np.zeros(2))
+        z.append(gap / np.sqrt(np.diag(cov)))
+    z = np.array(z)
+    # a standard normal: sd 1 (over 400 values its sample sd is within 0.07 at 2 sigma; the cluster
+    # variance of 64 clusters runs a little low); beyond 3 in 0.3% of draws
+    assert 0.9 < z.std() < 1.2
+    assert np.mean(np.abs(z) > 3) < 0.02
+    # a misfit in the quiet half, along J̄'s first column: the weighted estimate takes it, the flat one less
+    quiet = np.zeros((64, 64, 1))
+    quiet[:, 32:] = 1.0
+    flat = _linear_pair(rng, sigma, misfit=lambda jbar: jbar[..., 0] * quiet)
+    gap, cov = weighting_gap(flat, _weigh(flat, wgt), np.zeros(2))
+    assert abs(gap[0]) / np.sqrt(cov[0, 0]) > 5

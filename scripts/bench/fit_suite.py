@@ -2,7 +2,7 @@
 """The fit suite: blind fits on scenes unlike the bundled examples (``thinlens.suite``), with a pass rule.
 
     python scripts/bench/fit_suite.py --out DIR [--cases a,b,...] [--scale K] [--target-spp N]
-                                [--precision P] [--seed S]
+                                [--precision P] [--seed S] [--noise-weights]
 
 Each case's target is Mitsuba's ``thinlens`` at the truth (``--target-spp``,
 default the case's 2048); the fit starts blind at the scene's 64 spp. Writes
@@ -28,6 +28,7 @@ def main(argv=None):
     ap.add_argument("--target-spp", type=int, default=None)
     ap.add_argument("--precision", type=float, default=None, help="the goal for every case (default: each case's)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--noise-weights", action="store_true", help="FitConfig(noise_weights=True) for every case")
     args = ap.parse_args(argv)
     import thinlens as tl
     from thinlens import suite
@@ -42,7 +43,8 @@ def main(argv=None):
         t = time.perf_counter()
         try:
             goal = c.precision if args.precision is None else args.precision
-            r = tl.fit(scene, target, precision=goal, seed=args.seed, progress=False, target_filter=c.target_filter)
+            r = tl.fit(scene, target, precision=goal, seed=args.seed, progress=False, target_filter=c.target_filter,
+                       config=tl.FitConfig(noise_weights=args.noise_weights))
         except Exception as e:  # recorded, the suite goes on
             rows.append(dict(case=c.name, note=c.note, blur_px=f"{blur:.2f}", status="error", verdict=str(e)[:120]))
             print(c.name, "error:", e, flush=True)

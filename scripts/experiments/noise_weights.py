@@ -5,7 +5,7 @@
 
 For each bundled example (its truth in ``thinlens.benchmarks.TRUTHS``) and
 each fit-suite case with Mitsuba's target (2048 spp): a pilot pair at the
-fit's spp/2 (32) gives the weights of ``thinlens.fitting.weights`` at each
+fit's spp/2 (32; ``--pilot-spp``) gives the weights of ``thinlens.fitting.weights`` at each
 floor (radius ``FitConfig().noise_radius``); then ``--pairs`` independent
 pairs of renders and flow Jacobians at ``--spp`` give the cluster-jackknife
 covariance of the paired estimating equation (``covariance_pair``, as the
@@ -47,6 +47,7 @@ def main():
     ap.add_argument("--spp", type=int, default=256)
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--floors", default="0.1,0.3,1")
+    ap.add_argument("--pilot-spp", type=int, default=32, help="spp of each pilot render (the fit's: spp/2)")
     args = ap.parse_args()
     floors = [float(x) for x in args.floors.split(",")]
     radius = FitConfig().noise_radius
@@ -57,7 +58,8 @@ def main():
         t0 = time.perf_counter()
         scene, target, (f, a) = scene_target_truth(name)
         target, mask = _check_target(scene, target, None, [])  # the fit's hot-pixel and NaN mask
-        pilot = np.stack([tl.render(scene, focus_dist=f, defocus_angle=a, spp=32, seed=s) for s in (901, 902)])
+        pilot = np.stack([tl.render(scene, focus_dist=f, defocus_angle=a, spp=args.pilot_spp, seed=s)
+                          for s in (901, 902)])
         weights = [mask] + [mask * noise_weights(pilot, mask, radius=radius, floor=fl) for fl in floors]
         se = [[] for _ in weights]
         for k in range(args.pairs):

@@ -42,6 +42,9 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--exposure", default="fit",
                     help="fit (one gain per channel between render and target, a nuisance; default) or fixed")
+    ap.add_argument("--noise-weights", action="store_true",
+                    help="weigh pixels by 1/sigma of the renders' local noise in the final stage: for a target from "
+                         "Mitsuba itself (path tracing, area lights), not another renderer's (docs/fit.md)")
     ap.add_argument("--json", default=None, help="write the FitResult here")
     ap.add_argument("--plot", default=None, help="write a figure here (PNG)")
     ap.add_argument("--no-edges", action="store_true", help="interior derivatives only (for comparison)")
@@ -104,7 +107,7 @@ def main(argv=None):
     try:
         result = tl.fit(scene, target, init=init, spp=args.spp, precision=args.precision, max_spp=args.max_spp,
                         solver=args.solver, seed=args.seed, exposure=args.exposure, target_filter=args.target_filter,
-                        progress=not args.quiet, **kw)
+                        progress=not args.quiet, config=tl.FitConfig(noise_weights=args.noise_weights), **kw)
     except RenderError as e:
         print(f"error: the fit failed: {e}", file=sys.stderr)
         if args.json:

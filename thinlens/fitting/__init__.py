@@ -27,11 +27,12 @@ The data's way through :func:`fit`:
    when the runner-up is within noise), ending at its first step shorter
    than ``FitConfig.refine_step`` Monte Carlo standard errors
    (:func:`monte_carlo_covariance`).
-6. **Final stage** with noise weights (:mod:`.weights`: each pixel's
-   residual and Jacobian weighted by 1/sigma, sigma^2 its local variance
-   from a pilot pair at the refined lens: generalised least squares, so
-   that the noisiest pixels of a path-traced image no longer set the
-   stderr), at the fit's spp with fresh seeds, ending at its first
+6. **Final stage**, with ``FitConfig(noise_weights=True)`` weighted by
+   1/sigma (:mod:`.weights`: sigma^2 each pixel's local variance from a
+   pilot pair at the refined lens; generalised least squares, so that the
+   noisiest pixels of a path-traced image no longer set the stderr; for
+   targets from the scene's own renderer), at the fit's spp with fresh
+   seeds, ending at its first
    Newton step shorter than ``FitConfig.one_step`` standard errors (the
    point that step reaches is the result: the one-step estimator); then at
    more spp while the stderrs miss ``precision`` (their Monte Carlo part

@@ -57,10 +57,17 @@ class FitConfig:
     (another pixel filter) is beyond this many standard errors (under a
     correct model it is centred, with sd about 1.4 on the examples).
 
-    ``noise_weights``: the final stage weighs each pixel by 1/sigma, sigma^2
-    its renders' local variance from a pilot pair at the refined lens, over a
-    (2 ``noise_radius`` + 1)^2 window, floored at ``noise_floor`` times its
-    mean (:mod:`thinlens.fitting.weights`; False: every pixel alike).
+    ``noise_weights`` (off by default): the final stage weighs each pixel by
+    1/sigma, sigma^2 its renders' local variance from a pilot pair at the
+    refined lens, over a (2 ``noise_radius`` + 1)^2 window, floored at
+    ``noise_floor`` times its mean (:mod:`thinlens.fitting.weights`). For a
+    target from the scene's own renderer (path tracing, area lights: up to
+    80x less variance); another renderer's image leans on the pixels the
+    renders find quiet, and its departures there moved Blender's image 6-8
+    stderr (docs/fit.md). The final pair gives the flat estimate too: where
+    the two differ by more than ``weights_gap`` standard errors of their
+    gap, the flat one is reported, its covariance widened by the gap, with
+    a ``misfit:`` warning.
 
     With ``target_filter="estimate"`` (:mod:`thinlens.fitting.target_blur`):
     ``blur_fits``, the most fits of the lens with the target's blur s
@@ -90,9 +97,10 @@ class FitConfig:
     blur_fits: int = 6
     blur_settle: float = 0.5
     blur_evidence: float = 2.0
-    noise_weights: bool = True
+    noise_weights: bool = False
     noise_radius: int = 2
     noise_floor: float = 0.3
+    weights_gap: float = 3.0
 
     def __post_init__(self):
         if self.search is None:

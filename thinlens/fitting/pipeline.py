@@ -112,7 +112,7 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
         final_pair = run.pair_loss(full) if ok else None
         unc = _uncertainty(full, lens, stages, ok, p, spp_used, seed, run, renderer)
-        se = unc["se"]
+        lens, se = unc["lens"], unc["se"]
         _identifiability(p.scene, lens, se, unc["cov"], unc["gram"], depths, p.warnings)
         if not unc["paired"]:
             p.warnings.append("uncertainty: from fresh Jacobians at the estimate (the final stage did not converge)")
@@ -136,7 +136,8 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
                        message=f"{msg}; rendered with {integrator_note}",
                        warnings=p.warnings, covariance=np.asarray(unc["cov"], dtype=float).tolist(),
                        gains=None if unc["gain"] is None or not p.fit_gain else [float(g) for g in unc["gain"]],
-                       blur_z=unc["blur_z"], filter_shape_z=unc["shape_z"],
+                       blur_z=unc["blur_z"], filter_shape_z=unc["shape_z"], weights=unc["weights"],
+                       weights_gap_z=unc["gap_z"],
                        corner_z=None if math.isnan(corner) else float(corner),
                        loss=None if final_pair is None else float(final_pair[0]),
                        precision=config.precision, precision_met=precision_met, spp=int(spp_used),

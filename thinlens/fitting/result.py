@@ -40,6 +40,12 @@ class FitResult:
     negative lobes), and the stages and history of every fit it took, each
     entry with its ``fit`` index and filter.
 
+    ``weights``: how the final stage weighed the pixels, ``"noise"`` (by
+    1/sigma, ``FitConfig.noise_weights``: :mod:`thinlens.fitting.weights`)
+    or ``"flat"`` (alike: the default, or the weighted estimate departed from
+    the flat one beyond noise); ``weights_gap_z``: the gap between the two estimates, in its
+    standard errors (the larger of the two parameters'; None where not
+    computed), beyond ``FitConfig.weights_gap`` a ``misfit:`` warning.
     ``history`` holds one entry per renderer evaluation: ``stage``,
     ``iteration`` (the solver's iteration in that stage, or the search's
     lens), ``kind`` (render, jacobian, pair, or corrected for a
@@ -70,6 +76,8 @@ class FitResult:
     target_blur: float | None = None
     target_blur_stderr: float | None = None
     filter_shape_z: float | None = None
+    weights: str = "flat"
+    weights_gap_z: float | None = None
     stages: list = field(default_factory=list)
     history: list = field(default_factory=list)
     renders: int = 0

@@ -22,7 +22,7 @@ from .search import global_search
 from .solve import _dist, moved_less_than, solve
 from .stopping import within_noise
 from .twins import twins
-from .uncertainty import covariance, pair_variance
+from .uncertainty import _pair_arrays, covariance, covariance_of_pair, pair_variance, weighting_gap
 from .weights import noise_weights
 
 
@@ -290,11 +290,15 @@ def _final(full, z, stages, p: _Problem, run):
 def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) -> dict:
     """Covariance of the estimate (the final pair's cluster jackknife; fresh Jacobians after a failed stage),
     its stderrs, J^T J, the exposure gain and the blur score. With ``stages.blur`` the target's extra blur is a
-    third parameter (:func:`blur_step`, from the final pair): the lens covariance is then its 2x2 block."""
+    third parameter (:func:`blur_step`, from the final pair): the lens covariance is then its 2x2 block. Under
+    noise weights, the estimate may be the flat one instead (:func:`_weighting`): ``lens`` is what is reported."""
     step = run.blur_step(full, at=lens) if stages.paired and ok and stages.blur else None
     cov, gram = ((step.covariance[:2, :2], step.gram[:2, :2]) if step is not None else
                  (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None))
     paired = cov is not None
+    weights, gap_z = ("noise" if full.weight is not p.weight else "flat"), None
+    if paired and step is None and weights == "noise":
+        lens, cov, gram, weights, gap_z = _weighting(full, np.asarray(lens, dtype=np.float64), cov, gram, p, run)
     gain = full.gain(run.last[2]) if paired else None
     if cov is None:
         _, jac = renderer.jacobian(lens[0], lens[1], _seeds(seed, 50), spp)
@@ -309,7 +313,40 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) 
     se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
     blur_z = _blur_warning(run, full, p.warnings, p.config.blur_z) if paired else None  # needs the final pair
     shape_z = run.filter_shape_z(full) if step is not None else None
-    return dict(cov=cov, gram=gram, se=se, gain=gain, paired=paired, blur_z=blur_z, blur_step=step, shape_z=shape_z)
+    return dict(lens=tuple(float(x) for x in lens), cov=cov, gram=gram, se=se, gain=gain, paired=paired,
+                blur_z=blur_z, blur_step=step, shape_z=shape_z, weights=weights, gap_z=gap_z)
+
+
+def _weighting(full, lens, cov, gram, p: _Problem, run):
+    """The final pair's noise-weighted estimate checked against every pixel alike: (lens, cov, gram, weights, gap_z).
+
+    Both are one-step estimates from the same renders (the flat one a Newton
+    step of the flat estimating equation from the weighted estimate). Where
+    they differ by more than ``FitConfig.weights_gap`` standard errors of
+    their gap (:func:`weighting_gap`), the target departs from the scene's
+    renders beyond their noise, and which pixels the fit trusts moves the
+    estimate: the flat estimate is reported, its covariance widened by the
+    gap's outer product, with a warning.
+    """
+    jacs, imgs = run.last[3], run.last[2]
+    flat = Level(full.scene, full.target, p.weight, full.factor, full.fit_gain)
+    fa = _pair_arrays(jacs, imgs, flat.target, flat.weight, gain=flat.gain(imgs))
+    step = run.lens_step(lens)
+    gap, gap_cov = weighting_gap(fa, run._pair(full), step)
+    if not np.all(np.isfinite(gap)):
+        return lens, cov, gram, "noise", None
+    cov_f, gram_f = covariance_of_pair(*fa, step=step + gap, jackknife=run.jackknife)
+    lens_f = lens + gap
+    with np.errstate(all="ignore"):
+        z = np.abs(gap) / np.sqrt(np.diag(gap_cov))
+    gap_z = float(np.nanmax(z)) if np.any(np.isfinite(z)) else None
+    if gap_z is not None and gap_z > p.config.weights_gap and np.all(lens_f > 0):
+        p.warnings.append(f"misfit: the estimate depends on which pixels the fit trusts beyond noise (every pixel "
+                          f"alike minus noise-weighted: focus_dist {gap[0]:+.3g}, defocus_angle {gap[1]:+.3g}, "
+                          f"{gap_z:.1f} standard errors): the target departs from the scene's renders (another "
+                          "renderer? a scene that differs?); the flat estimate is reported, its stderr widened by the gap")
+        return lens_f, cov_f + np.outer(gap, gap), gram_f, "flat", gap_z
+    return lens, cov, gram, "noise", gap_z
 
 
 def _corner_gap(full, lens, p: _Problem, spp, seed, run, renderer) -> float:

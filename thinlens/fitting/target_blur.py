@@ -19,7 +19,9 @@ third parameter:
   precision goal, then once more (or more) with it;
 - s leaves 0 only where the box fit's step is beyond ``blur_evidence``
   standard errors, so that a box target keeps the box fit;
-- pixels within :data:`BORDER_PX` of the image's border are left out;
+- pixels within :data:`BORDER_PX` of the image's border are left out, and
+  every pixel weighs alike (no noise weights: the target is another
+  renderer's, and weights amplify its departures from the renders);
 - the lens covariance is the 2x2 block of the 3x3 one: it carries the
   uncertainty of s. Defocus blur varies with depth and a filter's does not,
   so they separate where the scene has depth; on a single fronto-parallel
@@ -74,6 +76,9 @@ def estimate_target_filter(fit_one, scene, target, init, config: FitConfig, kw: 
     """Fit the lens and the target's extra blur s (see the module); ``fit_one`` is the pipeline's one-filter fit."""
     with_target_filter(scene, "box")  # the scene's film must be a box: refused here, before any rendering
     kw = dict(kw, mask=_inner(target, kw.get("mask")))
+    # every pixel alike: the target is another renderer's, whose departures from the renders noise weights
+    # amplify (Cycles' image fitted with its filter given: +0.35% / -0.60%, 7.6 stderr, weighted; +0.04% / +0.23% flat)
+    config = dataclasses.replace(config, noise_weights=False)
     coarse = dataclasses.replace(config, precision=None)
     s, lens, fine, fits, settled, prev = 0.0, init, False, [], False, None
     for _ in range(config.blur_fits):

@@ -135,6 +135,39 @@ def covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
     return (len(d) - 1) / len(d) * (d.T @ d), gram
 
 
+def _cluster_terms(Ja, Jb, ra, rb, step):
+    """Per-cluster terms g_c of the paired estimating function carried to the evaluated lens plus ``step``, and
+    the matrix A = J_a^T J_b + J_b^T J_a."""
+    gram, ba, ab = _pair_halves(Ja, Jb, ra, rb)
+    Ac = _cluster_sums(_pixel_outer(Ja, Jb))
+    return _cluster_sums(ba + ab) + (Ac + np.swapaxes(Ac, 1, 2)) @ np.asarray(step, dtype=np.float64), 2.0 * gram
+
+
+def weighting_gap(flat, weighted, step):
+    """The one-step estimate of a pair under one weighting of its pixels minus under another, and its covariance.
+
+    ``flat``, ``weighted``: :func:`_pair_arrays` of the same pair under the
+    two weightings; ``step`` (lens units): the reported estimate minus the
+    evaluated lens. From the estimate, each weighting's Newton step is
+    -A^-1 sum_c g_c; the gap is their difference, whose variance the clusters
+    give directly (each cluster's own difference A_f^-1 g_f,c - A_w^-1 g_w,c:
+    the two estimates share the noise, and only their gap's spread counts).
+    Both weightings are unbiased where the scene's renders match the target,
+    so a gap beyond noise is a misfit (a Hausman test): the estimate then
+    depends on which pixels it trusts. Returns (gap (2,), its covariance
+    (2, 2)); infinite where either matrix is singular.
+    """
+    gf, Af = _cluster_terms(*flat, step)
+    gw, Aw = _cluster_terms(*weighted, step)
+    with np.errstate(all="ignore"):
+        if np.linalg.cond(Af) > 1e14 or np.linalg.cond(Aw) > 1e14:
+            return np.full(2, np.inf), np.full((2, 2), np.inf)
+        d = -np.linalg.solve(Af, gf.T).T + np.linalg.solve(Aw, gw.T).T
+    gap = d.sum(axis=0)
+    d = d - d.mean(axis=0)
+    return gap, len(d) / max(len(d) - 1, 1) * (d.T @ d)
+
+
 def monte_carlo_covariance(Ja, Jb, ra, rb):
     """The Monte Carlo part of the paired estimate's covariance (for stopping tests), from :func:`_pair_arrays`.
 
