@@ -34,7 +34,8 @@ The data's way through :func:`fit`:
    targets from the scene's own renderer), at the fit's spp with fresh
    seeds, ending at its first
    Newton step shorter than ``FitConfig.one_step`` standard errors (the
-   point that step reaches is the result: the one-step estimator); then at
+   point that step reaches is the result: the root, to a fraction of its
+   standard error); then at
    more spp while the stderrs miss ``precision`` (their Monte Carlo part
    falls as 1/spp, the target's own does not), up to ``max_spp``. The
    estimate must fit better than the no-blur image by ``corner_z`` standard

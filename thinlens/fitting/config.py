@@ -27,12 +27,16 @@ class FitConfig:
     ``refine_step``: the spp/4 refinement ends at its first Newton step under
     this many Monte Carlo standard errors (the point it reaches is taken).
     ``one_step``: the same for the final stage, whose last point is the
-    result (the one-step estimator), provided the step is also under
-    ``one_step_max_rel`` of each parameter: the estimator's error is second
-    order in its step, and where the image determines a parameter only to a
-    few percent (focus far behind every object: only focus_dist *
-    tan(angle/2) is well determined), 8 standard errors are a step across a
-    curved valley. ``corner_z``: the estimate must beat the
+    result, provided the step is also under ``one_step_max_rel`` of each
+    parameter (where the image determines a parameter only to a few percent,
+    a step of a few standard errors crosses a curved valley). Short, so that
+    the result is the root and not where the path to it passed: the error of
+    a one-step estimate is second order in its step only where Newton's
+    matrix is the estimating equation's derivative, and under a misfit
+    (another renderer's image) it misses the residual's curvature term, so
+    the error grows with the step. On Blender's image 8 standard errors left
+    two fits of it 3.4 standard errors apart; 0.5 brought them within 0.3
+    (docs/fit.md). ``corner_z``: the estimate must beat the
     no-blur image by this many standard errors of their loss difference for
     the status ``converged``. ``jackknife``: the cluster jackknife for the
     covariance (False: the plain cluster sandwich).
@@ -82,7 +86,7 @@ class FitConfig:
     search: object = None
     refine_step: float = 4.0
     refine_frac: float = 0.5
-    one_step: float = 8.0
+    one_step: float = 0.5
     one_step_max_rel: float = 0.02
     corner_z: float = 3.0
     jackknife: bool = True
