@@ -67,8 +67,9 @@ class FitConfig:
     ``noise_floor`` times its mean (:mod:`thinlens.fitting.weights`). For a
     target from the scene's own renderer (path tracing, area lights: up to
     80x less variance); another renderer's image leans on the pixels the
-    renders find quiet, and its departures there moved Blender's image 6-8
-    stderr (docs/fit.md). The final pair gives the flat estimate too: where
+    renders find quiet, and its departures there: Blender's image, fitted
+    weighted, ended 2.0 / 1.8 stderr off against flat's 1.5 / 0.8
+    (docs/fit.md). The final pair gives the flat estimate too: where
     the two differ by more than ``weights_gap`` standard errors of their
     gap, the flat one is reported, its covariance widened by the gap, with
     a ``misfit:`` warning.

@@ -77,7 +77,7 @@ def estimate_target_filter(fit_one, scene, target, init, config: FitConfig, kw: 
     with_target_filter(scene, "box")  # the scene's film must be a box: refused here, before any rendering
     kw = dict(kw, mask=_inner(target, kw.get("mask")))
     # every pixel alike: the target is another renderer's, whose departures from the renders noise weights
-    # amplify (Cycles' image fitted with its filter given: +0.35% / -0.60%, 7.6 stderr, weighted; +0.04% / +0.23% flat)
+    # amplify (Cycles' image fitted with its filter given, weighted: +0.12% / -0.30%, z 2.0 / -1.8; flat +0.07% / -0.11%)
     config = dataclasses.replace(config, noise_weights=False)
     coarse = dataclasses.replace(config, precision=None)
     s, lens, fine, fits, settled, prev = 0.0, init, False, [], False, None
