@@ -82,8 +82,8 @@ def test_the_weighting_gap_is_noise_where_the_model_holds_and_large_where_it_doe
         gap, cov = weighting_gap(flat, _weigh(flat, wgt), np.zeros(2))
         z.append(gap / np.sqrt(np.diag(cov)))
     z = np.array(z)
-    # a standard normal: sd 1 (over 400 values its sample sd is within 0.07 at 2 sigma; the cluster
-    # variance of 64 clusters runs a little low); beyond 3 in 0.3% of draws
+    # a standard normal: measured sd 0.99, 1.00, 1.03 over 200 draws at generator seeds 5, 6, 7 (400 values:
+    # the sample sd moves by about 0.035); |z| > 3 in 0.25% of values at each
     assert 0.9 < z.std() < 1.2
     assert np.mean(np.abs(z) > 3) < 0.02
     # a misfit in the quiet half, along J̄'s first column: the weighted estimate takes it, the flat one less

@@ -60,7 +60,7 @@ def main():
         target, mask = _check_target(scene, target, None, [])  # the fit's hot-pixel and NaN mask
         pilot = np.stack([tl.render(scene, focus_dist=f, defocus_angle=a, spp=args.pilot_spp, seed=s)
                           for s in (901, 902)])
-        weights = [mask] + [mask * noise_weights(pilot, mask, radius=radius, floor=fl) for fl in floors]
+        weights = [mask] + [noise_weights(pilot, mask, radius=radius, floor=fl) for fl in floors]
         se = [[] for _ in weights]
         for k in range(args.pairs):
             pair = [tl.jacobian(scene, focus_dist=f, defocus_angle=a, spp=args.spp, seed=11 + 2 * k + i) for i in (0, 1)]

@@ -39,13 +39,15 @@ class Run:
         return count
 
     def _pair(self, level: Level):
-        """:func:`_pair_arrays` of the latest call if it was a pair with Jacobians (else None), built once per call."""
+        """:func:`_pair_arrays` of the latest call under ``level``'s weights if it was a pair with Jacobians (else
+        None), built once per call and level."""
         if self.last is None or self.last[0] != "pair" or self.last[3] is None:
             return None
-        if self._last_arrays is None:
-            self._last_arrays = _pair_arrays(self.last[3], self.last[2], level.target, level.weight,
-                                             gain=level.gain(self.last[2]))
-        return self._last_arrays
+        if self._last_arrays is None or self._last_arrays[0] is not level:
+            self._last_arrays = (level, _pair_arrays(self.last[3], self.last[2], level.target, level.weight,
+                                                     gain=level.gain(self.last[2])))
+            self._last_blur = None
+        return self._last_arrays[1]
 
     def pair_images(self, level: Level) -> np.ndarray:
         """The latest call's two renders (2, H, W, C), float64, with the exposure (:meth:`Level.gain`) applied."""

@@ -22,7 +22,7 @@ from .search import global_search
 from .solve import _dist, moved_less_than, solve
 from .stopping import within_noise
 from .twins import twins
-from .uncertainty import _pair_arrays, covariance, covariance_of_pair, pair_variance, weighting_gap
+from .uncertainty import covariance, covariance_of_pair, pair_variance, weighting_gap
 from .weights import noise_weights
 
 
@@ -296,7 +296,7 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) 
     cov, gram = ((step.covariance[:2, :2], step.gram[:2, :2]) if step is not None else
                  (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None))
     paired = cov is not None
-    weights, gap_z = ("noise" if full.weight is not p.weight else "flat"), None
+    weights, gap_z = ("noise" if p.config.noise_weights else "flat"), None
     if paired and step is None and weights == "noise":
         lens, cov, gram, weights, gap_z = _weighting(full, np.asarray(lens, dtype=np.float64), cov, gram, p, run)
     gain = full.gain(run.last[2]) if paired else None
@@ -328,19 +328,17 @@ def _weighting(full, lens, cov, gram, p: _Problem, run):
     estimate: the flat estimate is reported, its covariance widened by the
     gap's outer product, with a warning.
     """
-    jacs, imgs = run.last[3], run.last[2]
-    flat = Level(full.scene, full.target, p.weight, full.factor, full.fit_gain)
-    fa = _pair_arrays(jacs, imgs, flat.target, flat.weight, gain=flat.gain(imgs))
+    fa = run._pair(Level(full.scene, full.target, p.weight, full.factor, full.fit_gain))
     step = run.lens_step(lens)
-    gap, gap_cov = weighting_gap(fa, run._pair(full), step)
+    gap, gap_cov = weighting_gap(fa, run._pair(full), step)  # full last: later calls find its arrays built
     if not np.all(np.isfinite(gap)):
         return lens, cov, gram, "noise", None
-    cov_f, gram_f = covariance_of_pair(*fa, step=step + gap, jackknife=run.jackknife)
     lens_f = lens + gap
     with np.errstate(all="ignore"):
         z = np.abs(gap) / np.sqrt(np.diag(gap_cov))
     gap_z = float(np.nanmax(z)) if np.any(np.isfinite(z)) else None
     if gap_z is not None and gap_z > p.config.weights_gap and np.all(lens_f > 0):
+        cov_f, gram_f = covariance_of_pair(*fa, step=step + gap, jackknife=run.jackknife)
         p.warnings.append(f"misfit: the estimate depends on which pixels the fit trusts beyond noise (every pixel "
                           f"alike minus noise-weighted: focus_dist {gap[0]:+.3g}, defocus_angle {gap[1]:+.3g}, "
                           f"{gap_z:.1f} standard errors): the target departs from the scene's renders (another "

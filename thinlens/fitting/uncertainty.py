@@ -115,14 +115,22 @@ def _pair_halves(Ja, Jb, ra, rb):
     return 0.5 * (gram + gram.T), np.einsum("hwck,hwc->hwk", Jb, ra), np.einsum("hwck,hwc->hwk", Ja, rb)
 
 
-def covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
-    """:func:`covariance_pair` from the arrays of :func:`_pair_arrays`."""
+def _cluster_terms(Ja, Jb, ra, rb, step=None):
+    """Per-cluster terms of the paired estimating function, (g_c, A_c, gram): g_c carried to the evaluated
+    lens plus ``step`` (lens units; None: at it) to first order, A_c the cluster's part of
+    J_a^T J_b + J_b^T J_a, gram the symmetrised J_a^T J_b over all pixels."""
     gram, ba, ab = _pair_halves(Ja, Jb, ra, rb)
     g = _cluster_sums(ba + ab)
     Ac = _cluster_sums(_pixel_outer(Ja, Jb))
     Ac = Ac + np.swapaxes(Ac, 1, 2)
     if step is not None:
         g = g + Ac @ np.asarray(step, dtype=np.float64)
+    return g, Ac, gram
+
+
+def covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
+    """:func:`covariance_pair` from the arrays of :func:`_pair_arrays`."""
+    g, Ac, gram = _cluster_terms(Ja, Jb, ra, rb, step)
     cov = _sandwich(2.0 * gram, g.T @ g)
     if not jackknife or not np.all(np.isfinite(cov)) or len(g) < 8:
         return cov, gram
@@ -133,14 +141,6 @@ def covariance_of_pair(Ja, Jb, ra, rb, step=None, jackknife=True):
         d = np.linalg.solve(rest, g[..., None])[..., 0]
     d = d - d.mean(axis=0)
     return (len(d) - 1) / len(d) * (d.T @ d), gram
-
-
-def _cluster_terms(Ja, Jb, ra, rb, step):
-    """Per-cluster terms g_c of the paired estimating function carried to the evaluated lens plus ``step``, and
-    the matrix A = J_a^T J_b + J_b^T J_a."""
-    gram, ba, ab = _pair_halves(Ja, Jb, ra, rb)
-    Ac = _cluster_sums(_pixel_outer(Ja, Jb))
-    return _cluster_sums(ba + ab) + (Ac + np.swapaxes(Ac, 1, 2)) @ np.asarray(step, dtype=np.float64), 2.0 * gram
 
 
 def weighting_gap(flat, weighted, step):
@@ -157,8 +157,8 @@ def weighting_gap(flat, weighted, step):
     depends on which pixels it trusts. Returns (gap (2,), its covariance
     (2, 2)); infinite where either matrix is singular.
     """
-    gf, Af = _cluster_terms(*flat, step)
-    gw, Aw = _cluster_terms(*weighted, step)
+    (gf, _, gram_f), (gw, _, gram_w) = _cluster_terms(*flat, step), _cluster_terms(*weighted, step)
+    Af, Aw = 2.0 * gram_f, 2.0 * gram_w
     with np.errstate(all="ignore"):
         if np.linalg.cond(Af) > 1e14 or np.linalg.cond(Aw) > 1e14:
             return np.full(2, np.inf), np.full((2, 2), np.inf)

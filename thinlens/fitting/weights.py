@@ -7,8 +7,9 @@ lets those pixels set the estimate's variance while they carry no more blur
 signal than the rest. Weighting each pixel's residual (and Jacobian) by
 1/sigma, sigma^2 its local variance, is generalised least squares: the
 minimum-variance weighting when the target's noise and the renders' both
-scale with the same per-sample variance (another render of the scene;
-roughly, another renderer's).
+scale with the same per-sample variance (a target from the scene's own
+renderer; another renderer's image departs from the renders where they are
+quiet, and the weights lean on those pixels: off by default, docs/fit.md).
 
 - sigma^2 comes from a pilot pair of independent renders at the refined
   lens: (I_a - I_b)^2 / 2 averaged over the channels and a
@@ -22,8 +23,8 @@ roughly, another renderer's).
   so losses and tolerances keep their scale.
 
 Any weights independent of the renders they meet keep the paired estimating
-equation's root unbiased; the pilot pair's seeds are the final stage's
-own, never reused. The covariance, the corner test and the score tests
+equation's root unbiased; the pilot pair has seeds of its own, which no
+other render of the fit uses. The covariance, the corner test and the score tests
 are computed with the same weights and stay valid. Measured in
 ``docs/fit.md`` (section "Noise weights").
 """
