@@ -803,7 +803,7 @@ def _():
     tgt = target_of(sc, spp=256)
     rows = []
     for spp in (4, 16, 64, 256):
-        r = do_fit(sc, tgt, (4.0, 6.0), spp=spp)
+        r = do_fit(sc, tgt, (4.0, 6.0), spp=spp, precision=0)  # the law is for a fixed spp: no precision goal
         judge_fit(r, (4.0, 6.0))
         rows.append((spp, r.focus_dist_stderr, r.defocus_angle_stderr,
                      abs(r.focus_dist - 4.0), abs(r.defocus_angle - 6.0)))

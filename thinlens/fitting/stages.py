@@ -15,7 +15,7 @@ from .coords import Coords
 from .diagnostics import _blur_warning
 from .level import Level
 from .objectives import _estimating, _loss_corrected, _loss_plain, _residual_single
-from .ranking import _rank, _rank_gap
+from .ranking import decide
 from .result import PARAMS
 from .run import Run, _seeds
 from .search import global_search
@@ -190,7 +190,7 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
             return
         zs.append(zr)
         pl = run.pair_loss(full)
-        scored.append(run.pair_terms(full) if ok_b else None)
+        scored.append((run.pair_terms(full), pl[1]) if ok_b and pl is not None else None)
         if pl is not None and (floor is None or pl[0] < floor[0]):
             floor, best = pl, len(zs) - 1
 
@@ -205,16 +205,12 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
         return starts[0]
     if len(zs) == 1:
         return zs[0]
-    # The refinements' last evaluations share their seeds: common-random-number losses already paid
-    # for. Where they do not separate the candidates by `ambiguous` standard errors, two fresh renders
-    # at each end at twice the spp decide (_rank).
-    gap = -math.inf
-    if all(t is not None for t in scored):
-        ranked = sorted(((float(t.sum()) / full.n_used, zr, t) for zr, t in zip(zs, scored)), key=lambda r: r[0])
-        gap = _rank_gap(ranked, full)
-    if gap < cfg.ambiguous:
-        ranked = _rank(full, zs, spp_b * 2, seed, 30, coords, renderer, run)
-        gap = _rank_gap(ranked, full)
+    ranked, gap, swamped = decide(full, zs, scored, spp_b, cfg.ambiguous, seed, coords, renderer, run)
+    for _, z_s, _, v in swamped:
+        f_s, a_s = coords.to_lens_np(z_s)
+        p.warnings.append(f"noisy candidate set aside: focus_dist={f_s:.4g}, defocus_angle={a_s:.4g} had the lowest loss, "
+                          f"within noise, but {math.sqrt(v / max(ranked[0][3], 1e-300)):.0f}x as noisy as this estimate's (a lens that "
+                          "throws most rays past the scene?)")
     a0_, a1_ = coords.to_lens_np(ranked[0][1]), coords.to_lens_np(ranked[1][1])
     rel = abs(a0_[0] - a1_[0]) / a0_[0] + abs(a0_[1] - a1_[1]) / a0_[1]
     if gap < cfg.ambiguous and rel > 0.02:
