@@ -2,7 +2,7 @@
 """The fit suite: blind fits on scenes unlike the bundled examples (``thinlens.suite``), with a pass rule.
 
     python scripts/bench/fit_suite.py --out DIR [--cases a,b,...] [--scale K] [--target-spp N]
-                                [--precision P] [--seed S] [--noise-weights]
+                                [--precision P] [--max-spp N] [--seed S] [--noise-weights]
 
 Each case's target is Mitsuba's ``thinlens`` at the truth (``--target-spp``,
 default the case's 2048); the fit starts blind at the scene's 64 spp. Writes
@@ -12,6 +12,7 @@ process) and seconds per case, and the verdict of the pass rule: within
 max(0.5%, 3 stderr) of the truth, status ``converged`` and stderrs within the
 precision goal, or ``undetermined`` where the case expects it; never
 ``converged`` beyond 4 stderr. Exits 1 if a case fails the rule.
+``--max-spp``: the final stage's budget for the goal (default the fit's, 16 x 64 = 1024).
 """
 import argparse
 import csv
@@ -27,6 +28,7 @@ def main(argv=None):
     ap.add_argument("--scale", type=int, default=1, help="divide every film's size by this (quick runs)")
     ap.add_argument("--target-spp", type=int, default=None)
     ap.add_argument("--precision", type=float, default=None, help="the goal for every case (default: each case's)")
+    ap.add_argument("--max-spp", type=int, default=None, help="the precision goal's spp budget (default: the fit's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--noise-weights", action="store_true", help="FitConfig(noise_weights=True) for every case")
     args = ap.parse_args(argv)
@@ -43,7 +45,8 @@ def main(argv=None):
         t = time.perf_counter()
         try:
             goal = c.precision if args.precision is None else args.precision
-            r = tl.fit(scene, target, precision=goal, seed=args.seed, progress=False, target_filter=c.target_filter,
+            r = tl.fit(scene, target, precision=goal, max_spp=args.max_spp, seed=args.seed, progress=False,
+                       target_filter=c.target_filter,
                        config=tl.FitConfig(noise_weights=args.noise_weights))
         except Exception as e:  # recorded, the suite goes on
             rows.append(dict(case=c.name, note=c.note, blur_px=f"{blur:.2f}", status="error", verdict=str(e)[:120]))
