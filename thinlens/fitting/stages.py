@@ -235,52 +235,66 @@ def _weighted(full, z, coords, p: _Problem, seed, run, renderer) -> Level:
 
 
 def _final(full, z, stages, p: _Problem, run):
-    """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met.
-
-    Each round's stderrs split into the target's part, which more renders do
-    not shrink, and the renders' Monte Carlo part (:func:`monte_carlo_covariance`),
-    which falls as 1/spp: the next spp is the power-of-two multiple predicted
-    to meet the goal, within ``max_spp``. Returns (z, ok, message, spp).
-    """
+    """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met
+    (:func:`_next_spp`). Returns (z, ok, message, spp)."""
     cfg, spp = p.config, p.spp
-    for rnd in range(4):
+    for rnd in range(6):
         stage = "final" if rnd == 0 else f"final{rnd}"
         z, ok, msg = stages.refine(full, z, spp, 40 + 2 * rnd, stage, frac=0.25, each=spp, one_step=cfg.one_step,
                                    max_rel=cfg.one_step_max_rel)
         if not ok or not cfg.precision or not stages.paired:
             return z, ok, msg, spp
-        lens = np.array(stages.coords.to_lens_np(z))
-        lens_only = run.pair_covariance(full, at=lens)
-        noise = run.noise_covariance(full)
-        if lens_only is None or noise is None:
-            return z, ok, msg, spp
-        total = run.blur_step(full, at=lens).covariance[:2, :2] if stages.blur else lens_only[0]
-        var, mc = np.diag(total), np.clip(np.diag(noise), 0, None)
-        goal = (0.9 * cfg.precision * lens) ** 2
-        short = var > (cfg.precision * lens) ** 2
-        if not np.any(short) or not np.all(np.isfinite(var)):
-            return z, ok, msg, spp
-        var2 = np.diag(lens_only[0])
-        own = np.clip(var2 - mc, 0, None)  # the target's noise (and any misfit): not the renders'
-        if stages.blur:
-            # The split is the lens-only one: with the blur's column D = Laplacian(I) / 2 the difference
-            # of the pair's halves misses part of the noise products (D_a is correlated with r_a), and
-            # the target's part looked 4x too large on a tilted plane. The rest of the profile
-            # variance is taken for the renders'.
-            mc = np.clip(var - own, 0, None)
-        if np.all(mc[short] < 0.25 * var[short]):
-            i = int(np.argmax(np.where(short, var / goal, 0)))
-            p.warnings.append(f"precision: the target's own noise limits {PARAMS[i]} to a stderr of about "
-                              f"{100 * math.sqrt(own[i]) / abs(lens[i]):.2g}%: more samples cannot reach "
-                              f"{100 * cfg.precision:.2g}%")
-            return z, ok, msg, spp
-        with np.errstate(all="ignore"):
-            need = float(np.max(np.where(goal > own, mc * spp / np.maximum(goal - own, 1e-300), np.inf)))
-        nxt = min(p.max_spp, spp * 2 ** max(1, math.ceil(math.log2(min(max(need / spp, 1.0), 2.0 ** 20)))))
-        if nxt <= spp:
+        nxt = _next_spp(full, z, stages, p, run, spp, first=rnd == 0)
+        if nxt is None:
             return z, ok, msg, spp
         spp = nxt
     return z, ok, msg, spp
+
+
+def _next_spp(full, z, stages, p: _Problem, run, spp, first):
+    """The next precision round's spp, or None: the goal met, no room left under ``max_spp``, or the target's
+    own noise the limit (with a warning).
+
+    The round's stderrs split into the target's part, which more renders do
+    not shrink, and the renders' Monte Carlo part (:func:`monte_carlo_covariance`),
+    which falls as 1/spp: the next spp is the power-of-two multiple predicted
+    to meet the goal, 2x or 4x. The split is a difference of two estimates
+    from one pair; at the fit's spp (``first``) it is too noisy to stop on: on
+    Blender's image it put the target's part of the angle's stderr at 1.3%,
+    where the fit at 1024 spp ended at 0.13%. There it only sends the next
+    round to 4x, whose split decides.
+    """
+    cfg = p.config
+    lens = np.array(stages.coords.to_lens_np(z))
+    lens_only = run.pair_covariance(full, at=lens)
+    noise = run.noise_covariance(full)
+    if lens_only is None or noise is None:
+        return None
+    total = run.blur_step(full, at=lens).covariance[:2, :2] if stages.blur else lens_only[0]
+    var, mc = np.diag(total), np.clip(np.diag(noise), 0, None)
+    goal = (0.9 * cfg.precision * lens) ** 2
+    short = var > (cfg.precision * lens) ** 2
+    if not np.any(short) or not np.all(np.isfinite(var)):
+        return None
+    own = np.clip(np.diag(lens_only[0]) - mc, 0, None)  # the target's noise (and any misfit): not the renders'
+    if stages.blur:
+        # The split is the lens-only one: with the blur's column D = Laplacian(I) / 2 the difference
+        # of the pair's halves misses part of the noise products (D_a is correlated with r_a), and
+        # the target's part looked 4x too large on a tilted plane. The rest of the profile
+        # variance is taken for the renders'.
+        mc = np.clip(var - own, 0, None)
+    limited = bool(np.all(mc[short] < 0.25 * var[short]))
+    if limited and not first:
+        i = int(np.argmax(np.where(short, var / goal, 0)))
+        p.warnings.append(f"precision: the target's own noise limits {PARAMS[i]} to a stderr of about "
+                          f"{100 * math.sqrt(own[i]) / abs(lens[i]):.2g}%: more samples cannot reach "
+                          f"{100 * cfg.precision:.2g}%")
+        return None
+    with np.errstate(all="ignore"):
+        need = math.inf if limited else float(
+            np.max(np.where(goal > own, mc * spp / np.maximum(goal - own, 1e-300), np.inf)))
+    nxt = min(p.max_spp, spp * 2 ** min(2, max(1, math.ceil(math.log2(min(max(need / spp, 1.0), 2.0 ** 20))))))
+    return nxt if nxt > spp else None
 
 
 def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) -> dict:
