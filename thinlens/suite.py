@@ -277,6 +277,7 @@ class Case:
     note: str = ""
     target_spp: int = 2048
     precision: float = 0.005      # the goal the fit is given (and held to)
+    max_spp: int | None = None    # the goal's spp budget (None: the fit's, 16 x 64 = 1024)
     target_file: str | None = None    # another renderer's image instead of Mitsuba's thinlens
     target_filter: str | None = None  # that image's pixel filter, given to the fit ("estimate": not told)
 
@@ -285,13 +286,13 @@ CASES = (
     Case("garden_path", garden, (4.2, 2.5), note="path depth 3, sky + sun"),
     Case("garden_subtle", garden, (5.3, 0.55), note="blur under 1 px; goal 1.5%", precision=0.015),
     Case("garden_front", garden, (1.7, 1.2), note="focus in front of every object"),
-    Case("garden_behind", garden, (31.0, 0.9), note="focus behind every object"),
+    Case("garden_behind", garden, (31.0, 0.9), note="focus behind every object", max_spp=4096),
     Case("cover_envmap", cover, (10.3, 0.6), note="envmap, path depth 4, fov_y 20, 160x90"),
     Case("interior_area", interior, (2.6, 4.0), note="area light, path depth 6"),
     Case("shapes_direct", shapes, (3.1, 3.0), note="cylinder, smooth torus, cube, sphere"),
-    Case("shapes_huge", shapes, (0.9, 20.0), note="blur of tens of px"),
-    Case("wide70", wide, (2.3, 2.2), note="fov 70"),
-    Case("garden_macro", garden, (0.93, 9.0), note="macro: focus 0.93, 9 deg"),
+    Case("shapes_huge", shapes, (0.9, 20.0), note="blur of tens of px", max_spp=8192),
+    Case("wide70", wide, (2.3, 2.2), note="fov 70", target_spp=16384, max_spp=4096),
+    Case("garden_macro", garden, (0.93, 9.0), note="macro: focus 0.93, 9 deg", max_spp=8192),
     Case("pinhole", shapes, (3.3, 0.004), expect="undetermined", note="blur < 0.1 px: angle ~0, focus free"),
     Case("single_plane", plane, (2.9, 2.6), expect="undetermined", note="one depth"),
     Case("cycles_bh", cycles, (5.2, 2.2034122304127495), note="Blender Cycles, Blackman-Harris 1.5 px (given)",

@@ -12,7 +12,8 @@ process) and seconds per case, and the verdict of the pass rule: within
 max(0.5%, 3 stderr) of the truth, status ``converged`` and stderrs within the
 precision goal, or ``undetermined`` where the case expects it; never
 ``converged`` beyond 4 stderr. Exits 1 if a case fails the rule.
-``--max-spp``: the final stage's budget for the goal (default the fit's, 16 x 64 = 1024).
+``--max-spp``: the final stage's budget for the goal, for every case (default: the case's, else the
+fit's 16 x 64 = 1024; the cases whose goal needs more carry their own).
 """
 import argparse
 import csv
@@ -45,7 +46,7 @@ def main(argv=None):
         t = time.perf_counter()
         try:
             goal = c.precision if args.precision is None else args.precision
-            r = tl.fit(scene, target, precision=goal, max_spp=args.max_spp, seed=args.seed, progress=False,
+            r = tl.fit(scene, target, precision=goal, max_spp=args.max_spp or c.max_spp, seed=args.seed, progress=False,
                        target_filter=c.target_filter,
                        config=tl.FitConfig(noise_weights=args.noise_weights))
         except Exception as e:  # recorded, the suite goes on
