@@ -106,7 +106,11 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
         z = _refine_starts(full, starts, stages, p, seed, run, coords, renderer, depths)
         full = _weighted(full, z, coords, p, seed, run, renderer)
-        z, ok, msg, spp_used = _final(full, z, stages, p, run)
+        def corner(z, spp):  # the no-blur test, where the estimate's blur is one the image can show
+            lens = coords.to_lens_np(z)
+            ok_blur = _max_blur_px(p.scene, lens, depths) >= 0.5
+            return _corner_gap(full, lens, p, spp, seed, run, renderer) if ok_blur else math.nan
+        z, ok, msg, spp_used, corner_z = _final(full, z, stages, p, run, corner)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
@@ -116,7 +120,7 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         _identifiability(p.scene, lens, se, unc["cov"], unc["gram"], depths, p.warnings)
         if not unc["paired"]:
             p.warnings.append("uncertainty: from fresh Jacobians at the estimate (the final stage did not converge)")
-        corner = _corner_gap(full, lens, p, spp_used, seed, run, renderer) if ok else math.nan
+        corner = corner_z if ok else math.nan
         status = _status(ok, lens, se, _max_blur_px(p.scene, lens, depths), corner, config, p.warnings)
         precision_met = _precision_met(lens, se, config.precision)
         if status == "converged" and not precision_met and config.precision:

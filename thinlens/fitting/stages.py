@@ -234,21 +234,27 @@ def _weighted(full, z, coords, p: _Problem, seed, run, renderer) -> Level:
     return Level(full.scene, full.target, w, full.factor, full.fit_gain)
 
 
-def _final(full, z, stages, p: _Problem, run):
+def _final(full, z, stages, p: _Problem, run, corner=None):
     """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met
-    (:func:`_next_spp`). Returns (z, ok, message, spp)."""
+    (:func:`_next_spp`), or while ``corner(z, spp)`` (:func:`_corner_gap`; NaN: no corner to test) finds
+    that the data do not yet prefer the estimate to the no-blur image: a subtle blur can meet the goal at
+    an spp where the loss does not yet tell it from none (``precision`` 0 or None: one round, no more
+    spp for either). Returns (z, ok, message, spp, corner z)."""
     cfg, spp = p.config, p.spp
     for rnd in range(6):
         stage = "final" if rnd == 0 else f"final{rnd}"
         z, ok, msg = stages.refine(full, z, spp, 40 + 2 * rnd, stage, frac=0.25, each=spp, one_step=cfg.one_step,
                                    max_rel=cfg.one_step_max_rel)
-        if not ok or not cfg.precision or not stages.paired:
-            return z, ok, msg, spp
-        nxt = _next_spp(full, z, stages, p, run, spp, first=rnd == 0)
+        if not ok:
+            return z, ok, msg, spp, math.nan
+        nxt = _next_spp(full, z, stages, p, run, spp, first=rnd == 0) if cfg.precision and stages.paired else None
         if nxt is None:
-            return z, ok, msg, spp
+            c = corner(z, spp) if corner is not None else math.nan
+            if not cfg.precision or not (c <= cfg.corner_z) or spp >= p.max_spp:
+                return z, ok, msg, spp, c
+            nxt = min(p.max_spp, 4 * spp)
         spp = nxt
-    return z, ok, msg, spp
+    return z, ok, msg, spp, corner(z, spp) if corner is not None else math.nan
 
 
 def _next_spp(full, z, stages, p: _Problem, run, spp, first):
@@ -365,12 +371,14 @@ def _corner_gap(full, lens, p: _Problem, spp, seed, run, renderer) -> float:
     whatever the data say: the estimate counts only if the data prefer it. The
     estimate's loss is the final pair's; the pinhole's, two renders at spp/4
     with fresh seeds (independent of the final pair: their variances add).
+    Where that does not decide (a subtle blur: the noise products of two
+    independent pairs swamp a small loss difference), :func:`_corner_common`
+    decides.
     """
     est = run.pair_loss(full)
     if est is None:
         return math.nan
-    spp = max(2, spp // 4)
-    pair = np.stack([renderer.render(lens[0], 0.0, _seeds(seed, 60 + i), spp) for i in (0, 1)])
+    pair = np.stack([renderer.render(lens[0], 0.0, _seeds(seed, 60 + i), max(2, spp // 4)) for i in (0, 1)])
     run.renders += 2
     ra, rb = full.residual(pair)
     run.stage, run.iteration = "corner", 0
@@ -378,7 +386,25 @@ def _corner_gap(full, lens, p: _Problem, spp, seed, run, renderer) -> float:
     var = pair_variance(ra, rb) / full.n_used ** 2
     run.log("corrected", (lens[0], 0.0), loss)
     sd = math.sqrt(var + est[1])
-    return (loss - est[0]) / sd if sd > 0 else math.inf
+    z = (loss - est[0]) / sd if sd > 0 else math.inf
+    return z if z > p.config.corner_z else _corner_common(full, lens, spp, seed, run, renderer)
+
+
+def _corner_common(full, lens, spp, seed, run, renderer) -> float:
+    """The corner test with common random numbers: the estimate and the no-blur image, a pair each at the
+    final spp with the same fresh seeds, their losses' difference over its standard error
+    (:func:`pair_variance` of two lenses, one pair of seeds). The two images' noise is largely common,
+    and cancels in the difference; fresh seeds, because the final pair's own renders fitted the estimate
+    (its loss there is low by the fit)."""
+    seeds = (_seeds(seed, 62), _seeds(seed, 63))
+    r = full.residual(np.stack([renderer.render(lens[0], lens[1], sd, spp) for sd in seeds]))
+    q = full.residual(np.stack([renderer.render(lens[0], 0.0, sd, spp) for sd in seeds]))
+    run.renders += 4
+    run.stage, run.iteration = "corner", 1
+    diff = float(np.sum(q[0] * q[1]) - np.sum(r[0] * r[1])) / full.n_used
+    run.log("corrected", (lens[0], 0.0), float(np.sum(q[0] * q[1])) / full.n_used)
+    sd = math.sqrt(pair_variance(q[0], q[1], r[0], r[1])) / full.n_used
+    return diff / sd if sd > 0 else (math.inf if diff > 0 else 0.0)
 
 
 def _status(ok, lens, se, blur_px, corner, config: FitConfig, warnings) -> str:
