@@ -24,14 +24,7 @@ printed: other users' processes take cores. Ray's per-task overhead: the round t
 call, median of 200. The machine is shared: compare the ratios to the loop
 measured in the same run, not the absolute numbers across runs.
 
-``--warm``: each configuration runs in a Ray session started by the
-benchmark (its ``ray.init`` inside the cold row's wall time), the batch once
-(``ray WxT``) and then again into a fresh folder on the workers the first
-left warm (``ray WxT warm``: what a session's later batches pay; its first
-job s is a warm job's).
-
     python scripts/bench/bench_batch.py [--width 48 --height 36 --spp 16] [--near] [--configs 1x1,2x1,2x2,1x2]
-                                        [--warm]
 """
 import argparse
 import json
@@ -82,12 +75,12 @@ def run_loop(scene, paths, size, spp, near, d: Path):
     return dict(wall=wall, converged=ok, steady=wall / len(paths), cpu=statistics.median(cpu), rcs=rcs)
 
 
-def run_ray(scene, paths, size, spp, near, workers, threads, d: Path, tag=""):
+def run_ray(scene, paths, size, spp, near, workers, threads, d: Path):
     from thinlens.batch import EngineConfig, Job, fit_many
     jobs = [Job(id=f"t{i}", scene=scene, target=p, defines=tuple(size.items()),
                 init=(FOCUS[i] * 1.05, ANGLE * 0.95) if near else None) for i, p in enumerate(paths)]
     t0 = time.perf_counter()
-    report = fit_many(jobs, d / f"ray{workers}x{threads}{tag}", progress=False, spp=spp,
+    report = fit_many(jobs, d / f"ray{workers}x{threads}", progress=False, spp=spp,
                       engine=EngineConfig(workers=workers, threads_per_worker=threads))
     wall = time.perf_counter() - t0
     by_worker = {}
@@ -100,25 +93,6 @@ def run_ray(scene, paths, size, spp, near, workers, threads, d: Path, tag=""):
                 first=max(secs[0][0] for secs in by_worker.values()),
                 cpu=statistics.median(cpu) if cpu else float("nan"),
                 threads=[w["threads"] for w in report.workers])
-
-
-def run_ray_warm(scene, paths, size, spp, near, workers, threads, d: Path):
-    """The batch twice in one Ray session of the caller's: (cold, warm), the second on the workers the first
-    left warm (fit_many keeps its pool between calls in the caller's Ray). The cold row's wall time includes
-    ``ray.init``, as fit_many's own start would."""
-    import ray
-    from thinlens.batch import shutdown_workers
-    t0 = time.perf_counter()
-    ray.init(address="local", include_dashboard=False, log_to_driver=False)
-    start = time.perf_counter() - t0
-    try:
-        cold = run_ray(scene, paths, size, spp, near, workers, threads, d, tag="cold")
-        cold["wall"] += start
-        warm = run_ray(scene, paths, size, spp, near, workers, threads, d, tag="warm")
-    finally:
-        shutdown_workers()
-        ray.shutdown()
-    return cold, warm
 
 
 def task_overhead(n=200):
@@ -146,8 +120,6 @@ def main(argv=None):
     ap.add_argument("--near", action="store_true", help="start 5%% off the truth instead of the blind search")
     ap.add_argument("--configs", default="1x1,2x1,2x2,1x2", help="WORKERSxTHREADS, comma-separated")
     ap.add_argument("--no-loop", action="store_true")
-    ap.add_argument("--warm", action="store_true",
-                    help="each configuration also runs the batch again on the workers the first run left warm")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     os.environ.setdefault("THINLENS_SKIP_PROBE", "1")
@@ -161,13 +133,8 @@ def main(argv=None):
         print("loop", rows["loop"], flush=True)
     for c in args.configs.split(","):
         w, t = (int(x) for x in c.split("x"))
-        if args.warm:
-            rows[f"ray {w}x{t}"], rows[f"ray {w}x{t} warm"] = run_ray_warm(scene, paths, size, args.spp, args.near,
-                                                                          w, t, d)
-            print(c, rows[f"ray {w}x{t}"], rows[f"ray {w}x{t} warm"], flush=True)
-        else:
-            rows[f"ray {w}x{t}"] = run_ray(scene, paths, size, args.spp, args.near, w, t, d)
-            print(c, rows[f"ray {w}x{t}"], flush=True)
+        rows[f"ray {w}x{t}"] = run_ray(scene, paths, size, args.spp, args.near, w, t, d)
+        print(c, rows[f"ray {w}x{t}"], flush=True)
     overhead = task_overhead()
     base = rows.get("loop") or rows.get("ray 1x1")
     print(f"\n{len(paths)} jobs, tilted_plane {args.width}x{args.height}, spp {args.spp}, "
@@ -178,7 +145,7 @@ def main(argv=None):
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for k, r in rows.items():
         ipm = 60 * len(paths) / r["wall"]
-        w = int(k.split()[1].split("x")[0]) if k != "loop" else 1  # "ray WxT [warm]"
+        w = int(k.split()[1].split("x")[0]) if k != "loop" else 1
         print(f"| {k} | {r['wall']:.1f} | {ipm:.1f} | {base['wall'] / r['wall']:.2f} | {r['steady']:.2f} | "
               f"{60 * w / r['steady']:.1f} | {r['cpu']:.2f} | {r.get('first', float('nan')):.1f} | "
               f"{r['converged']}/{len(paths)} |")
