@@ -286,7 +286,7 @@ CASES = (
     Case("garden_path", garden, (4.2, 2.5), note="path depth 3, sky + sun"),
     Case("garden_subtle", garden, (5.3, 0.55), note="blur under 1 px; goal 1.5%", precision=0.015),
     Case("garden_front", garden, (1.7, 1.2), note="focus in front of every object", max_spp=4096),
-    Case("garden_behind", garden, (31.0, 0.9), note="focus behind every object", max_spp=8192),
+    Case("garden_behind", garden, (31.0, 0.9), note="focus behind every object", target_spp=8192, max_spp=8192),
     Case("cover_envmap", cover, (10.3, 0.6), note="envmap, path depth 4, fov_y 20, 160x90"),
     Case("interior_area", interior, (2.6, 4.0), note="area light, path depth 6"),
     Case("shapes_direct", shapes, (3.1, 3.0), note="cylinder, smooth torus, cube, sphere"),
