@@ -58,6 +58,7 @@ def test_a_noise_swamped_candidate_is_set_aside():
         if swamped:
             lower += 1
             assert swamped[0][1][0] == 2.0 and gap == math.inf
+    # measured: lower at 4 of the 12 seeds; 3..9 holds a fair coin's count in about 96% of seed sets
     assert 3 <= lower <= 9, f"the noisy candidate had the lower loss at {lower} of 12 seeds"
 
 
@@ -70,7 +71,7 @@ def test_twins_of_like_noise_are_ranked_by_their_loss():
         ranked, gap, swamped = _decide(level, renderer, seed)
         assert not swamped and ranked[0][0] <= ranked[1][0] and gap >= 0
         firsts.add(ranked[0][1][0])
-    assert firsts == {1.0, 2.0}, "one candidate always first: the test does not exercise a tie"
+    assert firsts == {1.0, 2.0}, "one candidate always first: the test does not exercise a tie"  # 2.0 at 1 of 8
 
 
 def test_a_noisier_truth_beats_a_precise_candidate_that_is_off():
@@ -81,4 +82,4 @@ def test_a_noisier_truth_beats_a_precise_candidate_that_is_off():
     renderer = _Renderer(level.target, sd={1.0: 0.02, 2.0: 0.15}, scale={1.0: 0.9, 2.0: 1.0})
     for seed in range(4):
         ranked, gap, swamped = _decide(level, renderer, seed)
-        assert ranked[0][1][0] == 2.0 and not swamped and gap > 3.0
+        assert ranked[0][1][0] == 2.0 and not swamped and gap > 3.0  # measured gap 4.0 at each seed

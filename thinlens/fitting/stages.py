@@ -234,12 +234,12 @@ def _weighted(full, z, coords, p: _Problem, seed, run, renderer) -> Level:
     return Level(full.scene, full.target, w, full.factor, full.fit_gain)
 
 
-def _final(full, z, stages, p: _Problem, run, corner=None):
+def _final(full, z, stages, p: _Problem, run, corner):
     """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met
     (:func:`_next_spp`), or while ``corner(z, spp)`` (:func:`_corner_gap`; NaN: no corner to test) finds
     that the data do not yet prefer the estimate to the no-blur image: a subtle blur can meet the goal at
     an spp where the loss does not yet tell it from none (``precision`` 0 or None: one round, no more
-    spp for either). Returns (z, ok, message, spp, corner z)."""
+    spp for either). Returns (z, ok, message, the last round's spp, corner z)."""
     cfg, spp = p.config, p.spp
     for rnd in range(6):
         stage = "final" if rnd == 0 else f"final{rnd}"
@@ -248,13 +248,12 @@ def _final(full, z, stages, p: _Problem, run, corner=None):
         if not ok:
             return z, ok, msg, spp, math.nan
         nxt = _next_spp(full, z, stages, p, run, spp, first=rnd == 0) if cfg.precision and stages.paired else None
-        if nxt is None:
-            c = corner(z, spp) if corner is not None else math.nan
-            if not cfg.precision or not (c <= cfg.corner_z) or spp >= p.max_spp:
+        if nxt is None or rnd == 5:
+            c = corner(z, spp)
+            if rnd == 5 or not cfg.precision or not (c <= cfg.corner_z) or spp >= p.max_spp:
                 return z, ok, msg, spp, c
             nxt = min(p.max_spp, 4 * spp)
         spp = nxt
-    return z, ok, msg, spp, corner(z, spp) if corner is not None else math.nan
 
 
 def _next_spp(full, z, stages, p: _Problem, run, spp, first):
@@ -292,9 +291,11 @@ def _next_spp(full, z, stages, p: _Problem, run, spp, first):
     limited = bool(np.all(mc[short] < 0.25 * var[short]))
     if limited and not first:
         i = int(np.argmax(np.where(short, var / goal, 0)))
-        p.warnings.append(f"precision: the target's own noise limits {PARAMS[i]} to a stderr of about "
-                          f"{100 * math.sqrt(own[i]) / abs(lens[i]):.2g}%: more samples cannot reach "
-                          f"{100 * cfg.precision:.2g}%")
+        if not any(w.startswith("precision: the target's own noise") for w in p.warnings):  # once, if the
+            # corner test sends the stage on (:func:`_final`)
+            p.warnings.append(f"precision: the target's own noise limits {PARAMS[i]} to a stderr of about "
+                              f"{100 * math.sqrt(own[i]) / abs(lens[i]):.2g}%: more samples cannot reach "
+                              f"{100 * cfg.precision:.2g}%")
         return None
     with np.errstate(all="ignore"):
         need = math.inf if limited else float(
