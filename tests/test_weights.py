@@ -92,3 +92,53 @@ def test_the_weighting_gap_is_noise_where_the_model_holds_and_large_where_it_doe
     flat = _linear_pair(rng, sigma, misfit=lambda jbar: jbar[..., 0] * quiet)
     gap, cov = weighting_gap(flat, _weigh(flat, wgt), np.zeros(2))
     assert abs(gap[0]) / np.sqrt(cov[0, 0]) > 5
+
+
+
+def _fit_state(sigma, weight_sigma, seed=9):
+    """A pair at a linear model's root as the fit's Run holds it, the flat level, and the level with weights
+    1/``weight_sigma`` (normalised as :func:`noise_weights` does)."""
+    import types
+    from thinlens.fitting.config import FitConfig
+    from thinlens.fitting.level import Level
+    from thinlens.fitting.run import Run
+    rng = np.random.default_rng(seed)
+    h, w = sigma.shape
+    flat = Level(scene=None, target=np.full((h, w, 3), 0.5), weight=np.ones((h, w, 1)), factor=1, fit_gain=False)
+    jbar = rng.standard_normal((1, h, w, 3, 2))
+    run = Run(progress=False)
+    run.last = ("pair", (2.0, 3.0), _pair(sigma, seed=seed + 1), np.broadcast_to(jbar, (2, h, w, 3, 2)).copy())
+    wgt = 1.0 / weight_sigma
+    wgt = (wgt / np.sqrt(np.mean(wgt ** 2)))[..., None]
+    weighted = Level(flat.scene, flat.target, flat.weight * wgt, 1, False)
+    return types.SimpleNamespace(config=FitConfig(), weight=flat.weight), flat, weighted, run
+
+
+def test_auto_weights_come_from_the_pair_and_follow_its_noise():
+    from thinlens.fitting.stages import _auto_weighted
+    sigma = np.full((48, 64), 0.1)
+    sigma[:, :16] = 3.0  # a quarter of the image 30x noisier (an area light's surroundings)
+    p, flat, _, run = _fit_state(sigma, sigma)
+    out = _auto_weighted(flat, p, run)
+    assert out is not flat and out.weight.shape == flat.weight.shape
+    # the quiet pixels' variance 0.01 floored at 0.3 x the mean (2.26): weights 1/sqrt(0.677) against 1/3,
+    # a ratio of 3.65 (the window's noise: 8% relative sd of sigma a pixel, less in the median)
+    assert np.median(out.weight[:, 40:]) / np.median(out.weight[:, :12]) == pytest.approx(3.65, rel=0.05)
+
+
+def test_flat_pays_where_the_weights_lean_on_the_wrong_pixels_and_not_where_they_fit_the_noise():
+    from thinlens.fitting.stages import _flat_pays
+    sigma = np.full((48, 64), 0.1)
+    sigma[:, :16] = 3.0
+    p, flat, weighted, run = _fit_state(sigma, sigma)  # weights that fit the noise: 1/sigma
+    assert not _flat_pays(weighted, (2.0, 3.0), p, run)
+    p, flat, wrong, run = _fit_state(sigma, 1.0 / sigma)  # weights that trust the noisy quarter most
+    assert _flat_pays(wrong, (2.0, 3.0), p, run)
+
+
+@pytest.mark.parametrize("kw, word", [(dict(noise_weights="yes"), "noise_weights"), (dict(noise_floor=0.0), "noise_floor"),
+                                      (dict(noise_radius=-1), "noise_radius")])
+def test_the_weights_settings_are_checked_when_made(kw, word):
+    from thinlens.fitting.config import FitConfig
+    with pytest.raises(ValueError, match=word):
+        FitConfig(**kw)

@@ -2,7 +2,7 @@
 """The fit suite: blind fits on scenes unlike the bundled examples (``thinlens.suite``), with a pass rule.
 
     python scripts/bench/fit_suite.py --out DIR [--cases a,b,...] [--scale K] [--target-spp N]
-                                [--precision P] [--max-spp N] [--seed S] [--noise-weights]
+                                [--precision P] [--max-spp N] [--seed S] [--noise-weights auto|on|off]
 
 Each case's target is Mitsuba's ``thinlens`` at the truth (``--target-spp``,
 default the case's 2048); the fit starts blind at the scene's 64 spp. Writes
@@ -31,11 +31,13 @@ def main(argv=None):
     ap.add_argument("--precision", type=float, default=None, help="the goal for every case (default: each case's)")
     ap.add_argument("--max-spp", type=int, default=None, help="the precision goal's spp budget (default: the fit's)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--noise-weights", action="store_true", help="FitConfig(noise_weights=True) for every case")
+    ap.add_argument("--noise-weights", default="auto", choices=("auto", "on", "off"),
+                    help="FitConfig.noise_weights for every case (default: the fit's, auto)")
     args = ap.parse_args(argv)
     import thinlens as tl
     from thinlens import suite
     from thinlens.benchmarks import render_seconds
+    from thinlens.commands.fit import WEIGHTS
     cases = [suite.case(n) for n in args.cases.split(",")] if args.cases else list(suite.CASES)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -48,7 +50,7 @@ def main(argv=None):
             goal = c.precision if args.precision is None else args.precision
             r = tl.fit(scene, target, precision=goal, max_spp=args.max_spp or c.max_spp, seed=args.seed, progress=False,
                        target_filter=c.target_filter,
-                       config=tl.FitConfig(noise_weights=args.noise_weights))
+                       config=tl.FitConfig(noise_weights=WEIGHTS[args.noise_weights]))
         except Exception as e:  # recorded, the suite goes on
             rows.append(dict(case=c.name, note=c.note, blur_px=f"{blur:.2f}", status="error", verdict=str(e)[:120]))
             print(c.name, "error:", e, flush=True)

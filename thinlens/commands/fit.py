@@ -42,9 +42,10 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--exposure", default="fit",
                     help="fit (one gain per channel between render and target, a nuisance; default) or fixed")
-    ap.add_argument("--noise-weights", action="store_true",
-                    help="weigh pixels by 1/sigma of the renders' local noise in the final stage: for a target from "
-                         "Mitsuba itself (path tracing, area lights), not another renderer's (docs/fit.md)")
+    ap.add_argument("--noise-weights", default="auto", choices=("auto", "on", "off"),
+                    help="weigh pixels by 1/sigma of the renders' local noise in the final stage: auto (default) where "
+                         "the first final round misses the goal and the weights would halve the variance; on: always; "
+                         "off: never (docs/fit.md)")
     ap.add_argument("--json", default=None, help="write the FitResult here")
     ap.add_argument("--plot", default=None, help="write a figure here (PNG)")
     ap.add_argument("--no-edges", action="store_true", help="interior derivatives only (for comparison)")
@@ -107,7 +108,7 @@ def main(argv=None):
     try:
         result = tl.fit(scene, target, init=init, spp=args.spp, precision=args.precision, max_spp=args.max_spp,
                         solver=args.solver, seed=args.seed, exposure=args.exposure, target_filter=args.target_filter,
-                        progress=not args.quiet, config=tl.FitConfig(noise_weights=args.noise_weights), **kw)
+                        progress=not args.quiet, config=tl.FitConfig(noise_weights=WEIGHTS[args.noise_weights]), **kw)
     except RenderError as e:
         print(f"error: the fit failed: {e}", file=sys.stderr)
         if args.json:
@@ -133,6 +134,7 @@ def main(argv=None):
 
 #: Exit code per FitResult.status (2 is bad input, from thinlens.cli.run).
 EXIT = {"converged": 0, "failed": 1, "undetermined": 3}
+WEIGHTS = {"auto": "auto", "on": True, "off": False}  # --noise-weights: FitConfig.noise_weights
 
 
 def write_json(obj, path):

@@ -61,18 +61,22 @@ class FitConfig:
     (another pixel filter) is beyond this many standard errors (under a
     correct model it is centred, with sd about 1.4 on the examples).
 
-    ``noise_weights`` (off by default): the final stage weighs each pixel by
-    1/sigma, sigma^2 its renders' local variance from a pilot pair at the
-    refined lens, over a (2 ``noise_radius`` + 1)^2 window, floored at
-    ``noise_floor`` times its mean (:mod:`thinlens.fitting.weights`). For a
-    target from the scene's own renderer (path tracing, area lights: up to
-    80x less variance); another renderer's image leans on the pixels the
-    renders find quiet, and its departures there: Blender's image, fitted
-    weighted, ended 2.0 / 1.8 stderr off against flat's 1.5 / 0.8
-    (docs/fit.md). The final pair gives the flat estimate too: where
-    the two differ by more than ``weights_gap`` standard errors of their
-    gap, the flat one is reported, its covariance widened by the gap, with
-    a ``misfit:`` warning.
+    ``noise_weights``: the final stage weighs each pixel by 1/sigma,
+    sigma^2 its renders' local variance over a (2 ``noise_radius`` + 1)^2
+    window, floored at ``noise_floor`` times its mean
+    (:mod:`thinlens.fitting.weights`). ``"auto"`` (the default): where the
+    first final round misses the precision goal, its pair gives sigma, and
+    the later rounds are weighted while they find the weighted estimate's
+    relative variance below the flat one's (the pair gives both); a fit
+    that meets its goal at once, or whose scene's noise is even, stays flat
+    and pays nothing. ``True``: always, from a pilot pair at the refined
+    lens (one more render at the fit's spp); ``False``: never. The weights
+    pay for a target from the scene's own renderer (path tracing, area
+    lights: up to 80x less variance); another renderer's image leans on the
+    pixels the renders find quiet, and its departures there. The final pair
+    gives the flat estimate too: where the two differ by more than
+    ``weights_gap`` standard errors of their gap, the flat one is reported,
+    its covariance widened by the gap, with a ``misfit:`` warning.
 
     With ``target_filter="estimate"`` (:mod:`thinlens.fitting.target_blur`):
     ``blur_fits``, the most fits of the lens with the target's blur s
@@ -102,7 +106,7 @@ class FitConfig:
     blur_fits: int = 6
     blur_settle: float = 0.5
     blur_evidence: float = 2.0
-    noise_weights: bool = False
+    noise_weights: bool | str = "auto"
     noise_radius: int = 2
     noise_floor: float = 0.3
     weights_gap: float = 3.0
@@ -114,6 +118,8 @@ class FitConfig:
             raise ValueError(f"precision must be in [0, 1) (a relative stderr), got {self.precision!r}")
         if int(self.blur_fits) < 1:
             raise ValueError(f"blur_fits must be >= 1, got {self.blur_fits!r}")
+        if self.noise_weights not in (True, False, "auto"):
+            raise ValueError(f"noise_weights must be True, False or 'auto', got {self.noise_weights!r}")
         if int(self.noise_radius) < 0 or not self.noise_floor > 0:
             raise ValueError(f"noise_radius must be >= 0 and noise_floor > 0, got {self.noise_radius!r}, "
                              f"{self.noise_floor!r}")

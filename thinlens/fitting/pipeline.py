@@ -106,11 +106,11 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
         z = _refine_starts(full, starts, stages, p, seed, run, coords, renderer, depths)
         full = _weighted(full, z, coords, p, seed, run, renderer)
-        def corner(z, spp):  # the no-blur test, where the estimate's blur is one the image can show
+        def corner(level, z, spp):  # the no-blur test, where the estimate's blur is one the image can show
             lens = coords.to_lens_np(z)
             ok_blur = _max_blur_px(p.scene, lens, depths) >= 0.5
-            return _corner_gap(full, lens, p, spp, seed, run, renderer) if ok_blur else math.nan
-        z, ok, msg, spp_used, corner_z = _final(full, z, stages, p, run, corner)
+            return _corner_gap(level, lens, p, spp, seed, run, renderer) if ok_blur else math.nan
+        z, ok, msg, spp_used, corner_z, full = _final(full, z, stages, p, run, corner)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")

@@ -222,9 +222,9 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
 
 def _weighted(full, z, coords, p: _Problem, seed, run, renderer) -> Level:
     """``full`` with the noise weights of :mod:`.weights` from a pilot pair at the refined lens ``z`` (two renders
-    of spp/2, seeds of their own), or ``full`` itself with ``FitConfig.noise_weights`` off."""
+    of spp/2, seeds of their own) with ``FitConfig.noise_weights`` True, else ``full`` itself."""
     cfg = p.config
-    if not cfg.noise_weights:
+    if cfg.noise_weights is not True:
         return full
     f, a = coords.to_lens_np(z)
     spp = max(2, p.spp // 2)
@@ -234,25 +234,64 @@ def _weighted(full, z, coords, p: _Problem, seed, run, renderer) -> Level:
     return Level(full.scene, full.target, w, full.factor, full.fit_gain)
 
 
+def _auto_weighted(full, p: _Problem, run) -> Level:
+    """``full`` with noise weights from the latest pair (the first final round's, which missed the goal: the
+    later rounds' renders have seeds of their own, so the weights are independent of what they weigh)."""
+    cfg = p.config
+    if run._pair(full) is None:
+        return full
+    w = noise_weights(run.pair_images(full), full.weight, radius=cfg.noise_radius, floor=cfg.noise_floor)
+    return Level(full.scene, full.target, full.weight * w, full.factor, full.fit_gain)
+
+
+def _flat(full, p: _Problem) -> Level:
+    """``full`` with every used pixel alike (the problem's own mask)."""
+    return Level(full.scene, full.target, p.weight, full.factor, full.fit_gain)
+
+
+def _flat_pays(full, lens, p: _Problem, run) -> bool:
+    """Whether the latest pair's estimate with every pixel alike has a smaller relative variance (the larger
+    of the two parameters') than with ``full``'s noise weights: the weights did not pay here."""
+    lens = np.asarray(lens, dtype=np.float64)
+    cov_w, cov_f = (run.pair_covariance(level, at=lens) for level in (full, _flat(full, p)))
+    if cov_w is None or cov_f is None:
+        return False
+    worst_w, worst_f = (float(np.max(np.diag(c[0]) / lens ** 2)) for c in (cov_w, cov_f))
+    return bool(np.isfinite(worst_f) and (worst_f < worst_w or not np.isfinite(worst_w)))
+
+
 def _final(full, z, stages, p: _Problem, run, corner):
     """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met
     (:func:`_next_spp`), or while ``corner(z, spp)`` (:func:`_corner_gap`; NaN: no corner to test) finds
     that the data do not yet prefer the estimate to the no-blur image: a subtle blur can meet the goal at
     an spp where the loss does not yet tell it from none (``precision`` 0 or None: one round, no more
-    spp for either). Returns (z, ok, message, the last round's spp, corner z)."""
+    spp for either). With ``FitConfig.noise_weights`` "auto", the rounds after a first one that missed the goal
+    are noise-weighted (:func:`_auto_weighted`), and go on with every pixel alike where a round finds that
+    the weights did not pay (:func:`_flat_pays`; the last round's choice is :func:`_weighting`'s). Returns (z, ok, message, the last round's spp, corner z,
+    the level of the last round)."""
     cfg, spp = p.config, p.spp
+    auto = cfg.noise_weights == "auto" and not stages.blur and stages.paired
     for rnd in range(6):
         stage = "final" if rnd == 0 else f"final{rnd}"
         z, ok, msg = stages.refine(full, z, spp, 40 + 2 * rnd, stage, frac=0.25, each=spp, one_step=cfg.one_step,
                                    max_rel=cfg.one_step_max_rel)
         if not ok:
-            return z, ok, msg, spp, math.nan
+            return z, ok, msg, spp, math.nan, full
         nxt = _next_spp(full, z, stages, p, run, spp, first=rnd == 0) if cfg.precision and stages.paired else None
+        if nxt is not None and auto and full.weight is not p.weight and _flat_pays(full, stages.coords.to_lens_np(z),
+                                                                                     p, run):
+            nxt_flat = _next_spp(_flat(full, p), z, stages, p, run, spp, first=False)
+            if nxt_flat is None:  # this pair's flat estimate meets the goal (:func:`_weighting` reports it)
+                nxt = None
+            else:  # the weights did not pay: the later rounds weigh every pixel alike
+                full, nxt = _flat(full, p), nxt_flat
         if nxt is None or rnd == 5:
-            c = corner(z, spp)
+            c = corner(full, z, spp)
             if rnd == 5 or not cfg.precision or not (c <= cfg.corner_z) or spp >= p.max_spp:
-                return z, ok, msg, spp, c
+                return z, ok, msg, spp, c, full
             nxt = min(p.max_spp, 4 * spp)
+        elif rnd == 0 and auto:
+            full = _auto_weighted(full, p, run)
         spp = nxt
 
 
@@ -313,7 +352,7 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) 
     cov, gram = ((step.covariance[:2, :2], step.gram[:2, :2]) if step is not None else
                  (run.pair_covariance(full, at=lens) if stages.paired and ok else None) or (None, None))
     paired = cov is not None
-    weights, gap_z = ("noise" if p.config.noise_weights else "flat"), None
+    weights, gap_z = ("flat" if full.weight is p.weight else "noise"), None
     if paired and step is None and weights == "noise":
         lens, cov, gram, weights, gap_z = _weighting(full, np.asarray(lens, dtype=np.float64), cov, gram, p, run)
     gain = full.gain(run.last[2]) if paired else None
@@ -343,9 +382,11 @@ def _weighting(full, lens, cov, gram, p: _Problem, run):
     their gap (:func:`weighting_gap`), the target departs from the scene's
     renders beyond their noise, and which pixels the fit trusts moves the
     estimate: the flat estimate is reported, its covariance widened by the
-    gap's outer product, with a warning.
+    gap's outer product, with a warning. With ``FitConfig.noise_weights``
+    "auto", the flat estimate is reported too where its relative variance
+    is the smaller (the weights did not pay on this scene).
     """
-    fa = run._pair(Level(full.scene, full.target, p.weight, full.factor, full.fit_gain))
+    fa = run._pair(_flat(full, p))
     step = run.lens_step(lens)
     gap, gap_cov = weighting_gap(fa, run._pair(full), step)  # full last: later calls find its arrays built
     if not np.all(np.isfinite(gap)):
@@ -361,6 +402,10 @@ def _weighting(full, lens, cov, gram, p: _Problem, run):
                           f"{gap_z:.1f} standard errors): the target departs from the scene's renders (another "
                           "renderer? a scene that differs?); the flat estimate is reported, its stderr widened by the gap")
         return lens_f, cov_f + np.outer(gap, gap), gram_f, "flat", gap_z
+    if p.config.noise_weights == "auto" and np.all(lens_f > 0):  # the weights chosen for this fit: kept where they pay
+        cov_f, gram_f = covariance_of_pair(*fa, step=step + gap, jackknife=run.jackknife)
+        if np.max(np.diag(cov_f) / lens_f ** 2) < np.max(np.diag(cov) / lens ** 2):
+            return lens_f, cov_f, gram_f, "flat", gap_z
     return lens, cov, gram, "noise", gap_z
 
 
