@@ -27,17 +27,16 @@ The data's way through :func:`fit`:
    when the runner-up is within noise), ending at its first step shorter
    than ``FitConfig.refine_step`` Monte Carlo standard errors
    (:func:`monte_carlo_covariance`).
-6. **Final stage**, with ``FitConfig(noise_weights=True)`` weighted by
-   1/sigma (:mod:`.weights`: sigma^2 each pixel's local variance from a
-   pilot pair at the refined lens; generalised least squares, so that the
-   noisiest pixels of a path-traced image no longer set the stderr; for
-   targets from the scene's own renderer), at the fit's spp with fresh
-   seeds, ending at its first
+6. **Final stage** at the fit's spp with fresh seeds, ending at its first
    Newton step shorter than ``FitConfig.one_step`` standard errors (the
    point that step reaches is the result: the root, to a fraction of its
    standard error); then at
    more spp while the stderrs miss ``precision`` (their Monte Carlo part
-   falls as 1/spp, the target's own does not), up to ``max_spp``. The
+   falls as 1/spp, the target's own does not), up to ``max_spp``; those
+   rounds weighted by 1/sigma while that pays (``FitConfig.noise_weights``
+   "auto"; :mod:`.weights`: sigma^2 each pixel's local variance from the
+   first round's pair; generalised least squares, so that the noisiest
+   pixels of a path-traced image no longer set the stderr). The
    estimate must fit better than the no-blur image by ``corner_z`` standard
    errors, or the status is ``undetermined``: the no-blur corner is a
    stationary point where Newton "converges" whatever the data say.
