@@ -402,7 +402,9 @@ def _weighting(full, lens, cov, gram, p: _Problem, run):
                           f"{gap_z:.1f} standard errors): the target departs from the scene's renders (another "
                           "renderer? a scene that differs?); the flat estimate is reported, its stderr widened by the gap")
         return lens_f, cov_f + np.outer(gap, gap), gram_f, "flat", gap_z
-    if p.config.noise_weights == "auto" and np.all(lens_f > 0):  # the weights chosen for this fit: kept where they pay
+    near = np.all(np.abs(gap) <= p.config.one_step_max_rel * np.abs(lens))  # a one-step move (a flat valley's
+    # null direction: an image that does not determine the lens sends it anywhere)
+    if p.config.noise_weights == "auto" and near:  # the weights chosen for this fit: kept where they pay
         cov_f, gram_f = covariance_of_pair(*fa, step=step + gap, jackknife=run.jackknife)
         if np.max(np.diag(cov_f) / lens_f ** 2) < np.max(np.diag(cov) / lens ** 2):
             return lens_f, cov_f, gram_f, "flat", gap_z
