@@ -43,9 +43,9 @@ def main(argv=None):
     ap.add_argument("--exposure", default="fit",
                     help="fit (one gain per channel between render and target, a nuisance; default) or fixed")
     ap.add_argument("--noise-weights", default="auto", choices=("auto", "on", "off"),
-                    help="weigh pixels by 1/sigma of the renders' local noise in the final stage: auto (default) where "
-                         "the first final round misses the goal and the weights would halve the variance; on: always; "
-                         "off: never (docs/fit.md)")
+                    help="weigh pixels by 1/sigma of the renders' local noise in the final stage: auto (default): in "
+                         "the rounds after a first that misses the precision goal, while they beat every pixel alike; "
+                         "on: always, from a pilot pair; off: never (docs/fit.md)")
     ap.add_argument("--json", default=None, help="write the FitResult here")
     ap.add_argument("--plot", default=None, help="write a figure here (PNG)")
     ap.add_argument("--no-edges", action="store_true", help="interior derivatives only (for comparison)")

@@ -43,7 +43,8 @@ class FitResult:
     ``weights``: how the final stage weighed the pixels, ``"noise"`` (by
     1/sigma, ``FitConfig.noise_weights``: :mod:`thinlens.fitting.weights`)
     or ``"flat"`` (alike: the goal met in the first round, the weights not
-    paying, or the weighted estimate departed from the flat one beyond noise); ``weights_gap_z``: the gap between the two estimates, in its
+    paying, or the weighted estimate departed from the flat one beyond
+    noise); ``weights_gap_z``: the gap between the two estimates, in its
     standard errors (the larger of the two parameters'; None where not
     computed), beyond ``FitConfig.weights_gap`` a ``misfit:`` warning.
     ``history`` holds one entry per renderer evaluation: ``stage``,

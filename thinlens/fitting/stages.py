@@ -230,6 +230,11 @@ def _weighted(full, z, coords, p: _Problem, seed, run, renderer) -> Level:
     spp = max(2, p.spp // 2)
     pair = np.stack([renderer.render(f, a, _seeds(seed, 70 + i), spp) for i in (0, 1)])
     run.renders += 2
+    return _noise_level(full, pair, cfg)
+
+
+def _noise_level(full, pair, cfg: FitConfig) -> Level:
+    """``full`` with the noise weights of :mod:`.weights` from ``pair`` (2, H, W, C), two independent renders."""
     w = full.weight * noise_weights(pair, full.weight, radius=cfg.noise_radius, floor=cfg.noise_floor)
     return Level(full.scene, full.target, w, full.factor, full.fit_gain)
 
@@ -237,11 +242,9 @@ def _weighted(full, z, coords, p: _Problem, seed, run, renderer) -> Level:
 def _auto_weighted(full, p: _Problem, run) -> Level:
     """``full`` with noise weights from the latest pair (the first final round's, which missed the goal: the
     later rounds' renders have seeds of their own, so the weights are independent of what they weigh)."""
-    cfg = p.config
     if run._pair(full) is None:
         return full
-    w = noise_weights(run.pair_images(full), full.weight, radius=cfg.noise_radius, floor=cfg.noise_floor)
-    return Level(full.scene, full.target, full.weight * w, full.factor, full.fit_gain)
+    return _noise_level(full, run.pair_images(full), p.config)
 
 
 def _flat(full, p: _Problem) -> Level:
@@ -265,10 +268,10 @@ def _final(full, z, stages, p: _Problem, run, corner):
     (:func:`_next_spp`), or while ``corner(z, spp)`` (:func:`_corner_gap`; NaN: no corner to test) finds
     that the data do not yet prefer the estimate to the no-blur image: a subtle blur can meet the goal at
     an spp where the loss does not yet tell it from none (``precision`` 0 or None: one round, no more
-    spp for either). With ``FitConfig.noise_weights`` "auto", the rounds after a first one that missed the goal
-    are noise-weighted (:func:`_auto_weighted`), and go on with every pixel alike where a round finds that
-    the weights did not pay (:func:`_flat_pays`; the last round's choice is :func:`_weighting`'s). Returns (z, ok, message, the last round's spp, corner z,
-    the level of the last round)."""
+    spp for either). With ``FitConfig.noise_weights`` "auto", the rounds after a first one that missed
+    the goal are noise-weighted (:func:`_auto_weighted`), and go on with every pixel alike where a round
+    finds that the weights did not pay (:func:`_flat_pays`; the last round's choice is
+    :func:`_weighting`'s). Returns (z, ok, message, the last round's spp, corner z, its level)."""
     cfg, spp = p.config, p.spp
     auto = cfg.noise_weights == "auto" and not stages.blur and stages.paired
     for rnd in range(6):

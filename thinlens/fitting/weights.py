@@ -43,22 +43,17 @@ def _window_mean(x: np.ndarray, used: np.ndarray, radius: int) -> np.ndarray:
     return np.where(den > 0, num / np.maximum(den, 1.0), 0.0)
 
 
-def local_variance(imgs: np.ndarray, used: np.ndarray, radius: int = 2) -> np.ndarray:
-    """Each pixel's variance (H, W) from two independent renders ``imgs`` (2, H, W, C) at one lens:
-    (I_a - I_b)^2 / 2 averaged over the channels and the used pixels of a (2 ``radius`` + 1)^2 window."""
-    imgs = np.asarray(imgs, dtype=np.float64)
-    return _window_mean(np.mean((imgs[0] - imgs[1]) ** 2, axis=-1) / 2.0, used, radius)
-
-
 def noise_weights(imgs: np.ndarray, mask: np.ndarray, *, radius: int = 2, floor: float = 0.3) -> np.ndarray:
     """Weights (H, W, 1) proportional to 1/sigma per used pixel (0 elsewhere), from two independent renders.
 
     ``imgs`` (2, H, W, C) at one lens; ``mask`` (H, W, 1) or (H, W), the used pixels (nonzero).
     """
-    used = np.asarray(mask).reshape(np.shape(imgs)[1:3]) > 0
+    imgs = np.asarray(imgs, dtype=np.float64)
+    used = np.asarray(mask).reshape(imgs.shape[1:3]) > 0
     if radius < 0 or not floor > 0:
         raise ValueError(f"noise weights: radius must be >= 0 and floor > 0, got {radius!r}, {floor!r}")
-    var = local_variance(imgs, used, radius)
+    var = np.mean((imgs[0] - imgs[1]) ** 2, axis=-1) / 2.0
+    var = _window_mean(var, used, radius)
     mean = float(var[used].mean()) if used.any() else 0.0
     if not mean > 0 or not np.isfinite(mean):
         return used[..., None].astype(np.float64)  # noiseless renders: nothing to weigh by
