@@ -64,6 +64,40 @@ def test_racing_reach_counts_grid_steps_from_the_best():
     assert grid_reach([7, 19], 7, shape) == 2
 
 
+def test_zoom_rounds_leave_out_a_start_that_noise_rules_out_but_hand_it_on():
+    """A start whose best zoom point is beyond z standard errors of the best start's is not zoomed again.
+
+    Windows of a linear image model I(lens) = T + (f - 4) P1 + (a - 2) P2 + noise (common random numbers:
+    the noise depends on the seed, not the lens); one start near the truth, one far off.
+    """
+    from types import SimpleNamespace
+
+    from thinlens.fitting import Coords
+    from thinlens.fitting.search import SearchResult, Windows, _zoom
+    rng = np.random.default_rng(0)
+    side, n_win = 8, 4
+    target = rng.uniform(0.2, 0.8, (n_win * side, side, 3))
+    p1, p2 = rng.standard_normal((2, n_win, side, side, 3)) * 0.05
+
+    def windows(lenses, origins, size, seed, spp):
+        noise = np.random.default_rng(seed).standard_normal((n_win, side, side, 3)) * 0.01
+        t = target.reshape(n_win, side, side, 3)
+        return np.stack([t + (f - 4.0) * p1 + (a - 2.0) * p2 + noise for f, a in lenses])
+    w = Windows(None, [(0, 0)] * n_win, side, target, np.ones(target.shape[:2] + (1,)), False,
+                SimpleNamespace(windows=windows))
+    coords, cfg = Coords(z_ref=4.0), SearchConfig()
+    starts = [coords.to_internal(4.1, 2.1), coords.to_internal(12.0, 0.6)]
+    result = SearchResult([], w, math.inf, cfg.spp)
+    h = np.array([0.05, 0.2])
+    out, live, _ = _zoom(w, starts, [True, True], h, coords, cfg, 7, None, result, "zoom")
+    assert live == [True, False]
+    out2, live2, _ = _zoom(w, out, live, h / 2, coords, cfg, 8, None, result, "zoom")
+    assert [n for _, n, _ in result.rounds] == [50, 25]   # the far start's grid is not rendered again
+    assert len(out2) == 2 and np.array_equal(out2[1], out[1]) and live2 == [True, False]
+    f, a = coords.to_lens_np(out2[0])
+    assert abs(f - 4.0) < 0.15 and abs(a - 2.0) < 0.15
+
+
 def test_search_config_refuses_bad_values():
     with pytest.raises(ValueError, match="window_fraction"):
         SearchConfig(window_fraction=0)

@@ -21,7 +21,9 @@ The data's way:
    times the samples (fresh seeds), up to ``max_spp``: a noisy scene (path
    tracing, area lights) gets samples, a clean one does not.
 4. **Zoom.** Around each start, a finer grid at half the spacing, then at a
-   quarter (``zoom_rounds``), every start's in one launch.
+   quarter (``zoom_rounds``), every start's in one launch; a start whose best
+   point is ``z`` standard errors worse than the best start's is not zoomed
+   further (it is still handed on: the refinement, at full resolution, decides).
 
 The starts go to the full-resolution refinement of ``thinlens.fitting``.
 """
@@ -35,7 +37,6 @@ import mitsuba as mi
 import numpy as np
 
 from ..camera import film_size, sensor_of
-from .level import gains
 from .run import _seeds
 from .uncertainty import pair_variance
 
@@ -164,10 +165,17 @@ class Windows:
         imgs = self.renderer.windows(lenses, self.origins, (self.side, self.side), seed, spp)
         return imgs.reshape(len(lenses), -1, self.side, imgs.shape[-1]).astype(np.float64)
 
-    def residuals(self, pair) -> np.ndarray:
-        """g I - T, masked, of a pair (2, ...) of renders at one lens, g the pair's exposure gain."""
-        g = gains(pair, self.target, self.weight) if self.fit_gain else 1.0
-        return (g * pair - self.target[None]) * self.weight[None]
+    def residuals(self, pairs) -> np.ndarray:
+        """g I - T, masked, of pairs (n, 2, ...) of renders, one pair a lens, g each pair's exposure gain
+        (:func:`gains`, for all lenses at once)."""
+        w, t = self.weight, self.target
+        if not self.fit_gain:
+            return (pairs - t) * w
+        num = np.einsum("hwc,nhwc->nc", w * t, pairs[:, 0] + pairs[:, 1]) * 0.5
+        den = np.einsum("hwc,nhwc->nc", np.broadcast_to(w, t.shape), pairs[:, 0] * pairs[:, 1])
+        ok = (den > 1e-30 * np.maximum(np.abs(num), 1e-300)) & (num > 0)
+        g = np.where(ok, num / np.where(ok, den, 1.0), 1.0)
+        return (g[:, None, None, None, :] * pairs - t) * w
 
 
 # --------------------------------------------------------------------------
@@ -212,8 +220,7 @@ def score(windows: Windows, lenses, spp: int, seeds, run=None, stage="search") -
     """Render the windows at every lens at two seeds (``seeds``: a pair), one launch each, and score them."""
     n = len(lenses)
     padded = list(lenses) + [lenses[-1]] * (_bucket(n) - n)
-    halves = [windows.render(padded, spp, sd)[:n] for sd in seeds]
-    r = np.stack([windows.residuals(np.stack([ia, ib])) for ia, ib in zip(*halves)])
+    r = windows.residuals(np.stack([windows.render(padded, spp, sd)[:n] for sd in seeds], axis=1))
     out = Scores(list(lenses), spp, r.reshape(n, 2, -1, r.shape[-1]), windows.n_used)
     if run is not None:
         run.stage = stage
@@ -273,27 +280,30 @@ def grid_reach(points, best, shape) -> int:
     return max((max(abs(i - bi), abs(j - bj)) for i, j in (divmod(int(p), shape[1]) for p in points)), default=0)
 
 
-def _zoom(windows, zs, h, coords, config, seed_base, run, result, stage):
-    """For each start in ``zs``, the best of a local grid of ``zoom_points``^2 points within +-h of it, all
-    scored in one launch per seed (one round of samples: the refinement, not this, finds the root within
-    the noise). Returns the new starts and the best loss."""
+def _zoom(windows, zs, live, h, coords, config, seed_base, run, result, stage):
+    """For each start in ``zs`` with ``live`` true, the best of a local grid of ``zoom_points``^2 points within +-h
+    of it, all scored in one launch per seed (one round of samples: the refinement, not this, finds the root
+    within the noise); the others stay where they are. Returns the new starts, which of them are still
+    within ``z`` standard errors of the best point scored (common random numbers across all of them), and
+    the best loss."""
     offs = np.linspace(-1, 1, config.zoom_points)
     local = np.array([(a * h[0], b * h[1]) for a in offs for b in offs])
-    groups = [np.asarray(z) + local for z in zs]
+    groups = [np.asarray(z) + local for z, on in zip(zs, live) if on]
     groups = [g[g[:, 0] > 0] for g in groups]  # focus_dist > 0
     pts = np.concatenate(groups)
     sc = score(windows, [coords.to_lens_np(p) for p in pts], config.spp, (_seeds(seed_base, 0), _seeds(seed_base, 1)),
                run, stage)
     result.evaluations += len(pts)
     result.rounds.append((stage, len(pts), config.spp))
-    out, start = [], 0
-    for g in groups:
-        loss = sc.loss[start:start + len(g)]
-        out.append(g[int(np.argmin(loss))])
-        start += len(g)
-    return out, float(np.min(sc.loss))
-
-
+    best = int(np.argmin(sc.loss))
+    out, still, start, groups = list(zs), list(live), 0, iter(groups)
+    for i, on in enumerate(live):
+        if on:
+            g = next(groups)
+            j = start + int(np.argmin(sc.loss[start:start + len(g)]))
+            out[i], still[i] = g[j - start], j == best or sc.gap(j, best) < config.z
+            start += len(g)
+    return out, still, float(sc.loss[best])
 def grid(coords, depth_range, pixel_tan: float, config: SearchConfig):
     """The grid's s and v values: focus 0.5 x nearest to 30 x farthest depth, tan(angle/2) 0.15 px to 0.9."""
     z_lo, z_hi = depth_range
@@ -335,9 +345,10 @@ def global_search(scene, target, weight, coords, depth_range, pixel_tan, *, rend
     losses, inside = _race(windows, zs, (len(s), len(v)), coords, config, _seeds(seed, 100), run, result, "search")
     starts = _starts(zs, losses, inside, len(s), len(v), config.starts)
     step = np.array([s[1] - s[0] if len(s) > 1 else 0.1 * s[0], v[1] - v[0] if len(v) > 1 else 0.5])
+    live = [True] * len(starts)
     for rnd in range(config.zoom_rounds):
-        starts, loss = _zoom(windows, starts, step / 2 ** (rnd + 1), coords, config, _seeds(seed, 200 + rnd), run,
-                             result, "zoom")
+        starts, live, loss = _zoom(windows, starts, live, step / 2 ** (rnd + 1), coords, config,
+                                   _seeds(seed, 200 + rnd), run, result, "zoom")
         result.best_loss = min(result.best_loss, loss)
     result.starts = starts
     return result
