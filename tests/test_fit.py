@@ -393,3 +393,29 @@ def test_noise_weights_shrink_the_stderr_where_the_noise_is_uneven():
         assert abs(r.defocus_angle - truth[1]) < 4 * r.defocus_angle_stderr
     assert weighted.focus_dist_stderr < 0.9 * flat.focus_dist_stderr
     assert weighted.defocus_angle_stderr < 0.9 * flat.defocus_angle_stderr
+
+
+def test_final_stage_starts_at_the_fewest_spp_that_the_refinement_predicts_for_the_goal():
+    """first_spp: spp/4 x 2^k below the fit's spp, the first whose predicted stderrs (the refinement's Monte Carlo
+    variances, renders of spp/8, scaled as 1/spp) are within spp_margin of the goal; the fit's spp where spp was
+    given, where nothing is predicted, or where no lower spp meets it."""
+    from types import SimpleNamespace
+
+    from thinlens.fitting.config import FitConfig
+    from thinlens.fitting.stages import first_spp
+    stages = SimpleNamespace(paired=True, blur=False)
+    lens = np.array([4.0, 2.0])
+
+    def at(rel_se_at_8, *, given=False, **cfg):
+        p = SimpleNamespace(spp=64, spp_given=given, config=FitConfig(**cfg))
+        return first_spp(p, stages, (lens, (np.asarray(rel_se_at_8) * lens) ** 2))
+    # goal 0.5%, margin 0.7: 0.35%; a render of s spp has the variance of 8 spp x 8 / s
+    assert at([0.001, 0.0045]) == 16           # 0.45% at 8 spp: 0.32% at 16
+    assert at([0.001, 0.006]) == 32            # 0.42% at 16, 0.30% at 32
+    assert at([0.009, 0.001]) == 64            # 0.45% at 32: not below the fit's spp
+    assert at([0.001, 0.0045], given=True) == 64
+    assert at([0.001, 0.0045], spp_margin=0.0) == 64
+    assert at([0.001, 0.0045], precision=None) == 64
+    assert first_spp(SimpleNamespace(spp=64, spp_given=False, config=FitConfig()), stages, None) == 64
+    with pytest.raises(ValueError, match="spp_margin"):
+        FitConfig(spp_margin=1.5)

@@ -119,6 +119,7 @@ class _Problem:
     fit_gain: bool
     config: FitConfig
     warnings: list
+    spp_given: bool = True  # False: spp is the scene's default (the final stage may start lower, first_spp)
 
     @classmethod
     def make(cls, scene, target, *, init, spp, max_spp, solver, mask, exposure, config):
@@ -131,6 +132,7 @@ class _Problem:
         init = _check_init(init)
         scene, target = _rgb_scene(scene, target)
         target, weight = _check_target(scene, target, mask, warnings)
+        spp_given = spp is not None
         if spp is None:
             spp = max(64, int(sensor_of(scene).sampler().sample_count()))
         if int(spp) != spp or int(spp) < 2:
@@ -139,4 +141,4 @@ class _Problem:
         top = spp * int(config.max_spp_factor) if max_spp is None else max_spp
         if int(top) != top or int(top) < spp:
             raise ValueError(f"max_spp must be an integer >= spp ({spp}), got {max_spp!r}")
-        return cls(scene, target, weight, init, spp, int(top), exposure == "fit", config, warnings)
+        return cls(scene, target, weight, init, spp, int(top), exposure == "fit", config, warnings, spp_given)

@@ -61,6 +61,12 @@ class FitConfig:
     (another pixel filter) is beyond this many standard errors (under a
     correct model it is centred, with sd about 1.4 on the examples).
 
+    ``spp_margin``: where fit() is not given ``spp``, the final stage starts
+    at the fewest spp (spp/4 times a power of two, below spp) at which the
+    refinement's last pair predicts both stderrs within this fraction of
+    the precision goal (:func:`thinlens.fitting.stages.first_spp`); 0: at
+    spp always.
+
     ``noise_weights``: the final stage weighs each pixel by 1/sigma,
     sigma^2 its renders' local variance over a (2 ``noise_radius`` + 1)^2
     window, floored at ``noise_floor`` times its mean
@@ -106,6 +112,7 @@ class FitConfig:
     blur_fits: int = 6
     blur_settle: float = 0.5
     blur_evidence: float = 2.0
+    spp_margin: float = 0.7
     noise_weights: bool | str = "auto"
     noise_radius: int = 2
     noise_floor: float = 0.3
@@ -116,6 +123,8 @@ class FitConfig:
             object.__setattr__(self, "search", SearchConfig())
         if self.precision is not None and not (0 <= self.precision < 1):
             raise ValueError(f"precision must be in [0, 1) (a relative stderr), got {self.precision!r}")
+        if not (0 <= self.spp_margin <= 1):
+            raise ValueError(f"spp_margin must be in [0, 1] (a fraction of the precision goal), got {self.spp_margin!r}")
         if int(self.blur_fits) < 1:
             raise ValueError(f"blur_fits must be >= 1, got {self.blur_fits!r}")
         if self.noise_weights not in (True, False, "auto"):

@@ -21,7 +21,7 @@ from .result import FitResult
 from .run import Run
 from .scene import _max_blur_px, choose_integrator, scene_depths
 from .stages import (_corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _Stages, _starts,
-                     _status, _uncertainty, _weighted, warm_up)
+                     _status, _uncertainty, _weighted, first_spp, warm_up)
 from .target_blur import ESTIMATE, estimate_target_filter
 
 
@@ -34,7 +34,8 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     lights, pose and fov known); ``target``: linear (H, W, C) image of the
     film's size; ``init``: (focus_dist, defocus_angle) or None for the global
     search (:mod:`thinlens.fitting.search`); ``spp``: samples per pixel of each of the
-    final stage's two renders (default: the scene's sampler, at least 64);
+    final stage's two renders (default: the scene's sampler, at least 64, or fewer where the
+    refinement predicts the precision goal met with ``config.spp_margin`` to spare);
     ``precision``: the relative stderr wanted on both parameters (default
     ``config.precision``, 0.5%): the final stage raises its spp up to
     ``max_spp`` (default ``config.max_spp_factor`` x spp) to reach it, and says
@@ -104,13 +105,13 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, method=jacobian, seed=seed,
                          solver=solver, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config, blur=blur,
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
-        z = _refine_starts(full, starts, stages, p, seed, run, coords, renderer, depths)
+        z, spread = _refine_starts(full, starts, stages, p, seed, run, coords, renderer, depths)
         full = _weighted(full, z, coords, p, seed, run, renderer)
         def corner(level, z, spp):  # the no-blur test, where the estimate's blur is one the image can show
             lens = coords.to_lens_np(z)
             ok_blur = _max_blur_px(p.scene, lens, depths) >= 0.5
             return _corner_gap(level, lens, p, spp, seed, run, renderer) if ok_blur else math.nan
-        z, ok, msg, spp_used, corner_z, full = _final(full, z, stages, p, run, corner)
+        z, ok, msg, spp_used, corner_z, full = _final(full, z, stages, p, run, corner, first_spp(p, stages, spread))
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")

@@ -174,13 +174,20 @@ def _starts(p: _Problem, full: Level, coords, depth_range, renderer, seed, run) 
     return found.starts
 
 
+def refine_spp(p: _Problem) -> int:
+    """The refinement's spp (two renders of half of it): spp/4, at least 8 (renders of 4 spp each: fewer make
+    Newton's matrix too noisy)."""
+    return max(8, p.spp // 4)
+
+
 def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, renderer, depths):
     """The starts at full resolution and spp/4 with common seeds, then the twin of the best end (the lens
     that blurs the scene's depths alike, :mod:`.twins`) where no start reached it; the best by the
-    corrected loss (its runner-up named in a warning when within noise)."""
-    spp_b = max(8, p.spp // 4)  # two renders of spp_b/2 >= 4 each: fewer make Newton's matrix too noisy
+    corrected loss (its runner-up named in a warning when within noise). Returns (z, its end's variances:
+    (lens, the stderrs' squares, their Monte Carlo part) from its last pair, or None)."""
+    spp_b = refine_spp(p)
     cfg = p.config
-    zs, floor, scored, best = [], None, [], 0
+    zs, floor, scored, best, spread = [], None, [], 0, []
 
     def one(z, name):
         nonlocal floor, best
@@ -189,6 +196,7 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
         if zr is None:
             return
         zs.append(zr)
+        spread.append(_pair_spread(full, coords.to_lens_np(zr), run) if ok_b else None)
         pl = run.pair_loss(full)
         scored.append((run.pair_terms(full), pl[1]) if ok_b and pl is not None else None)
         if pl is not None and (floor is None or pl[0] < floor[0]):
@@ -202,9 +210,9 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
             if not any(_dist(zt, e) < cfg.same_root for e in zs):
                 one(zt, f"twin{ti}")
     if not zs:
-        return starts[0]
+        return starts[0], None
     if len(zs) == 1:
-        return zs[0]
+        return zs[0], spread[0]
     ranked, gap, swamped = decide(full, zs, scored, spp_b, cfg.ambiguous, seed, coords, renderer, run)
     for _, z_s, _, v in swamped:
         f_s, a_s = coords.to_lens_np(z_s)
@@ -217,7 +225,39 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
         p.warnings.append(f"ambiguous: a second solution focus_dist={a1_[0]:.4g}, defocus_angle={a1_[1]:.4g} "
                           f"fits within noise ({gap:.1f} standard errors worse); "
                           f"the twin on the other side of a depth is not ruled out by this image")
-    return ranked[0][1]
+    return ranked[0][1], next((v for e, v in zip(zs, spread) if e is ranked[0][1]), None)
+
+
+def _pair_spread(full, lens, run):
+    """(lens, the Monte Carlo variances of its estimate) from the latest pair call (:func:`monte_carlo_covariance`),
+    or None."""
+    noise = run.noise_covariance(full)
+    return None if noise is None else (np.asarray(lens, dtype=np.float64), np.clip(np.diag(noise), 0, None))
+
+
+def first_spp(p: _Problem, stages, spread) -> int:
+    """The final stage's first spp: the fit's spp, or, where fit() was not given one, the fewest of spp/4
+    times a power of two below it at which the refinement's end (``spread``: :func:`_pair_spread` of its last
+    pair, two renders of spp/8) predicts both stderrs within ``FitConfig.spp_margin`` of the precision goal.
+
+    The prediction is the Monte Carlo part, which falls as 1/spp. At the refinement's end, a step from its
+    root, that part is high (the Jacobians' noise meets the systematic residual there, and at 4-8 spp a
+    render the product of two renders' noise is not yet small): on the examples it was 1.2-3x the final
+    stage's own stderr. The target's own noise is left to the precision rounds (:func:`_next_spp`), which
+    raise the spp of a fit that misses the goal, as from the fit's spp. A clean scene whose goal holds at a
+    few spp pays for those; a noisy one starts at the fit's spp, as before.
+    """
+    cfg = p.config
+    if p.spp_given or not cfg.precision or not cfg.spp_margin or not stages.paired or stages.blur or spread is None:
+        return p.spp
+    lens, mc = spread
+    goal = (cfg.spp_margin * cfg.precision * lens) ** 2
+    spp = refine_spp(p)
+    while spp < p.spp:
+        if np.all(np.isfinite(mc)) and np.all(mc * (refine_spp(p) / 2) / spp <= goal):
+            return spp
+        spp *= 2
+    return p.spp
 
 
 def _weighted(full, z, coords, p: _Problem, seed, run, renderer) -> Level:
@@ -263,8 +303,8 @@ def _flat_pays(full, lens, p: _Problem, run) -> bool:
     return bool(np.isfinite(worst_f) and (worst_f < worst_w or not np.isfinite(worst_w)))
 
 
-def _final(full, z, stages, p: _Problem, run, corner):
-    """The final stage at the fit's spp (fresh seeds), then at more spp while the precision goal is not met
+def _final(full, z, stages, p: _Problem, run, corner, spp):
+    """The final stage at ``spp`` (:func:`first_spp`; fresh seeds), then at more spp while the precision goal is not met
     (:func:`_next_spp`), or while ``corner(z, spp)`` (:func:`_corner_gap`; NaN: no corner to test) finds
     that the data do not yet prefer the estimate to the no-blur image: a subtle blur can meet the goal at
     an spp where the loss does not yet tell it from none (``precision`` 0 or None: one round, no more
@@ -272,7 +312,7 @@ def _final(full, z, stages, p: _Problem, run, corner):
     the goal are noise-weighted (:func:`_auto_weighted`), and go on with every pixel alike where a round
     finds that the weights did not pay (:func:`_flat_pays`; the last round's choice is
     :func:`_weighting`'s). Returns (z, ok, message, the last round's spp, corner z, its level)."""
-    cfg, spp = p.config, p.spp
+    cfg = p.config
     auto = cfg.noise_weights == "auto" and not stages.blur and stages.paired
     for rnd in range(6):
         stage = "final" if rnd == 0 else f"final{rnd}"
