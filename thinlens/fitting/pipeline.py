@@ -105,13 +105,13 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, method=jacobian, seed=seed,
                          solver=solver, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config, blur=blur,
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
-        z, spread = _refine_starts(full, starts, stages, p, seed, run, coords, renderer, depths)
+        z, mc_var = _refine_starts(full, starts, stages, p, seed, run, coords, renderer, depths)
         full = _weighted(full, z, coords, p, seed, run, renderer)
         def corner(level, z, spp):  # the no-blur test, where the estimate's blur is one the image can show
             lens = coords.to_lens_np(z)
             ok_blur = _max_blur_px(p.scene, lens, depths) >= 0.5
             return _corner_gap(level, lens, p, spp, seed, run, renderer) if ok_blur else math.nan
-        z, ok, msg, spp_used, corner_z, full = _final(full, z, stages, p, run, corner, first_spp(p, stages, spread))
+        z, ok, msg, spp_used, corner_z, full = _final(full, z, stages, p, run, corner, first_spp(p, stages, mc_var))
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")

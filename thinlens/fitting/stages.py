@@ -183,11 +183,11 @@ def refine_spp(p: _Problem) -> int:
 def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, renderer, depths):
     """The starts at full resolution and spp/4 with common seeds, then the twin of the best end (the lens
     that blurs the scene's depths alike, :mod:`.twins`) where no start reached it; the best by the
-    corrected loss (its runner-up named in a warning when within noise). Returns (z, its end's variances:
-    (lens, the stderrs' squares, their Monte Carlo part) from its last pair, or None)."""
+    corrected loss (its runner-up named in a warning when within noise). Returns (z, :func:`_mc_variances`
+    of its end's last pair, or None)."""
     spp_b = refine_spp(p)
     cfg = p.config
-    zs, floor, scored, best, spread = [], None, [], 0, []
+    zs, floor, scored, best, mc_var = [], None, [], 0, []
 
     def one(z, name):
         nonlocal floor, best
@@ -196,7 +196,7 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
         if zr is None:
             return
         zs.append(zr)
-        spread.append(_pair_spread(full, coords.to_lens_np(zr), run) if ok_b else None)
+        mc_var.append(_mc_variances(full, coords.to_lens_np(zr), run) if ok_b else None)
         pl = run.pair_loss(full)
         scored.append((run.pair_terms(full), pl[1]) if ok_b and pl is not None else None)
         if pl is not None and (floor is None or pl[0] < floor[0]):
@@ -212,7 +212,7 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
     if not zs:
         return starts[0], None
     if len(zs) == 1:
-        return zs[0], spread[0]
+        return zs[0], mc_var[0]
     ranked, gap, swamped = decide(full, zs, scored, spp_b, cfg.ambiguous, seed, coords, renderer, run)
     for _, z_s, _, v in swamped:
         f_s, a_s = coords.to_lens_np(z_s)
@@ -225,32 +225,32 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
         p.warnings.append(f"ambiguous: a second solution focus_dist={a1_[0]:.4g}, defocus_angle={a1_[1]:.4g} "
                           f"fits within noise ({gap:.1f} standard errors worse); "
                           f"the twin on the other side of a depth is not ruled out by this image")
-    return ranked[0][1], next((v for e, v in zip(zs, spread) if e is ranked[0][1]), None)
+    return ranked[0][1], next((v for e, v in zip(zs, mc_var) if e is ranked[0][1]), None)
 
 
-def _pair_spread(full, lens, run):
+def _mc_variances(full, lens, run):
     """(lens, the Monte Carlo variances of its estimate) from the latest pair call (:func:`monte_carlo_covariance`),
     or None."""
     noise = run.noise_covariance(full)
     return None if noise is None else (np.asarray(lens, dtype=np.float64), np.clip(np.diag(noise), 0, None))
 
 
-def first_spp(p: _Problem, stages, spread) -> int:
+def first_spp(p: _Problem, stages, mc_var) -> int:
     """The final stage's first spp: the fit's spp, or, where fit() was not given one, the fewest of spp/4
-    times a power of two below it at which the refinement's end (``spread``: :func:`_pair_spread` of its last
+    times a power of two below it at which the refinement's end (``mc_var``: :func:`_mc_variances` of its last
     pair, two renders of spp/8) predicts both stderrs within ``FitConfig.spp_margin`` of the precision goal.
 
     The prediction is the Monte Carlo part, which falls as 1/spp. At the refinement's end, a step from its
     root, that part is high (the Jacobians' noise meets the systematic residual there, and at 4-8 spp a
     render the product of two renders' noise is not yet small): on the examples it was 1.2-3x the final
     stage's own stderr. The target's own noise is left to the precision rounds (:func:`_next_spp`), which
-    raise the spp of a fit that misses the goal, as from the fit's spp. A clean scene whose goal holds at a
-    few spp pays for those; a noisy one starts at the fit's spp, as before.
+    raise the spp of a fit that misses the goal. A clean scene whose goal holds at a few spp pays for those;
+    a noisy one starts at the fit's spp.
     """
     cfg = p.config
-    if p.spp_given or not cfg.precision or not cfg.spp_margin or not stages.paired or stages.blur or spread is None:
+    if p.spp_given or not cfg.precision or not cfg.spp_margin or not stages.paired or stages.blur or mc_var is None:
         return p.spp
-    lens, mc = spread
+    lens, mc = mc_var
     goal = (cfg.spp_margin * cfg.precision * lens) ** 2
     spp = refine_spp(p)
     while spp < p.spp:
