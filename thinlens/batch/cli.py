@@ -30,7 +30,9 @@ def parser() -> argparse.ArgumentParser:
                     help="upload this folder to every worker (Ray runtime_env); job paths must lie inside it")
     ap.add_argument("--worker-logs", action="store_true", help="show the workers' output here")
     ap.add_argument("--precision", default=None, help="fit(precision=...) for jobs that do not set their own")
-    ap.add_argument("--spp", type=int, default=None, help="fit(spp=...): samples per pixel of the final stage")
+    ap.add_argument("--spp", type=int, default=None,
+                    help="fit(spp=...): samples per pixel of the final stage (default: the scene's, at least 64; "
+                         "fewer where the refinement predicts the precision goal met)")
     ap.add_argument("--solver", default=None, help="fit(solver=...)")
     ap.add_argument("--seed", type=int, default=None, help="fit(seed=...)")
     ap.add_argument("--exposure", default=None, help="fit(exposure=...): fit or fixed")
