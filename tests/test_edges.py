@@ -340,3 +340,21 @@ def test_smooth_mesh_has_no_crease_term(tmp_path):
     b_flat = E.boundary_jacobian(flat, spp=8, seed=1)
     assert np.abs(b_smooth[~inside]).sum() > 0 and np.abs(b_flat[inside]).sum() > 0
     assert not np.any(b_smooth[inside])
+
+
+def test_segments_wholly_in_or_out_of_view_are_decided_from_their_endpoints(example):
+    """_segments_in_view against the dense test it stands in for: a segment called wholly in view has every
+    one of 257 points possibly visible, one called out of view none (random segments in front of,
+    behind and across the near plane, on and off the film, at a wide lens)."""
+    from thinlens.camera import set_lens
+    from thinlens.edges import _Camera, _segments_in_view
+    s = set_lens(example("spheres", width=48, height=32), focus_dist=3.0, defocus_angle=20.0)
+    cam = _Camera(s, 3.0, 20.0)
+    rng = np.random.default_rng(0)
+    mid = rng.uniform([-6, -4, -1], [6, 4, 12], (4000, 3))
+    p0, p1 = mid + rng.normal(size=(2, 4000, 3)) * rng.choice([0.05, 0.5, 3.0], (2, 4000, 1))
+    inside, outside = _segments_in_view(p0, p1, cam)
+    q = np.linspace(0.0, 1.0, 257)
+    vis = cam.possibly_visible((p0[:, None] + q[:, None] * (p1 - p0)[:, None]).reshape(-1, 3)).reshape(4000, -1)
+    assert inside.sum() > 300 and outside.sum() > 300 and (~inside & ~outside).sum() > 300
+    assert np.all(vis[inside]) and not np.any(vis[outside])

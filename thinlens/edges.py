@@ -387,12 +387,34 @@ def _element_table(cv: _Curves, cam: _Camera, K=256, chunk=256):
         elems.append((_CIRCLE, i, 0.0, 1.0, float(_visible_lengths(x[None], cam, closed=True)[0])))
     for i, C in enumerate(cv.cylinders):
         elems.append((_CYL, i, 0.0, 1.0, _cylinder_weight(C, cam, qs)))
-    # Segments, ``chunk`` at a time: the visible part of each on a dense set of points, then its length.
+    elems += _segment_elements(np.asarray(cv.segs, dtype=np.float64).reshape(-1, 13), cam, K, chunk)
+    if not elems:
+        return elems
+    w = np.array([e[4] for e in elems])
+    floor = 1e-3 * max(w.sum(), 1e-12) / len(w)
+    return [(k, i, q0, q1, max(wi, floor)) for (k, i, q0, q1, _), wi in zip(elems, w)]
+
+
+def _segment_elements(segs, cam: _Camera, K, chunk):
+    """Element rows (kind, index, q0, q1, weight) of the segments that may be seen, in index order.
+
+    Most segments (a mesh's edges) lie wholly on or wholly off the film, and that is decided from their
+    endpoints: the projection from the lens centre maps a segment in front of the camera to a segment,
+    the film rectangle widened by the margin is convex, and the circle of confusion, convex in inverse
+    depth, is largest at an endpoint. A segment wholly in view is seen over [0, 1] at its projected
+    length; one wholly out is not seen. The others, ``chunk`` at a time: the visible part of each on a
+    dense set of points, then its length from ``K`` points.
+    """
+    if len(segs) == 0:
+        return []
+    inside, outside = _segments_in_view(segs[:, 0:3], segs[:, 3:6], cam)
+    rows = [(int(i), 0.0, 1.0, float(w)) for i, w in zip(np.flatnonzero(inside), _projected_lengths(segs[inside], cam))]
     dense = np.linspace(0.0, 1.0, 2049)
     lin = np.linspace(0.0, 1.0, K)
-    segs = np.asarray(cv.segs, dtype=np.float64).reshape(-1, 13)
-    for s0 in range(0, len(segs), chunk):
-        p0, p1 = segs[s0:s0 + chunk, 0:3, None], segs[s0:s0 + chunk, 3:6, None]  # (m, 3, 1)
+    rest = np.flatnonzero(~inside & ~outside)
+    for s0 in range(0, len(rest), chunk):
+        idx = rest[s0:s0 + chunk]
+        p0, p1 = segs[idx, 0:3, None], segs[idx, 3:6, None]  # (m, 3, 1)
         x = np.swapaxes(p0 + dense * (p1 - p0), 1, 2)  # (m, dense, 3)
         vis = cam.possibly_visible(x.reshape(-1, 3)).reshape(len(x), -1)
         seen = np.flatnonzero(vis.any(axis=1))
@@ -403,13 +425,33 @@ def _element_table(cv: _Curves, cam: _Camera, K=256, chunk=256):
         q0, q1 = dense[np.maximum(first - 1, 0)], dense[np.minimum(last + 1, len(dense) - 1)]
         tau = q0[:, None] + (q1 - q0)[:, None] * lin  # (m', K)
         xq = np.swapaxes(p0[seen] + tau[:, None, :] * (p1[seen] - p0[seen]), 1, 2)
-        for i, a, b, w in zip(seen, q0, q1, _visible_lengths(xq, cam, closed=False)):
-            elems.append((_SEG, s0 + int(i), float(a), float(b), float(w)))
-    if not elems:
-        return elems
-    w = np.array([e[4] for e in elems])
-    floor = 1e-3 * max(w.sum(), 1e-12) / len(w)
-    return [(k, i, q0, q1, max(wi, floor)) for (k, i, q0, q1, _), wi in zip(elems, w)]
+        rows += [(int(idx[i]), float(a), float(b), float(w))
+                 for i, a, b, w in zip(seen, q0, q1, _visible_lengths(xq, cam, closed=False))]
+    return [(_SEG, i, a, b, w) for i, a, b, w in sorted(rows)]
+
+
+def _segments_in_view(p0, p1, cam: _Camera, margin_pix=2.0):
+    """Per segment (camera-space endpoints (m, 3)): (every point possibly visible, none is), as
+    :meth:`_Camera.possibly_visible` would find on its points; a segment neither goes to the dense test."""
+    m = margin_pix + cam.reach
+    z0, z1 = p0[:, 2], p1[:, 2]
+    front = (z0 > cam.near) & (z1 > cam.near)
+    P0, P1 = (np.stack(cam.project([p[:, 0], p[:, 1], np.where(front, p[:, 2], 1.0)], [0.0, 0.0]), axis=1)
+              for p in (p0, p1))
+    size = np.array([cam.W, cam.H], dtype=np.float64)
+    inside = front & np.all((P0 > -m) & (P0 < size + m) & (P1 > -m) & (P1 < size + m), axis=1)
+    with np.errstate(divide="ignore"):
+        blur = cam.t * np.maximum(*(np.abs(1 - cam.f / np.where(front, z, 1.0)) for z in (z0, z1)))
+    coc = blur[:, None] * np.abs(np.array(cam.pix)) + m
+    lo, hi = np.minimum(P0, P1), np.maximum(P0, P1)
+    off = front & np.any((hi <= -coc) | (lo >= size + coc), axis=1)
+    return inside, off | ((z0 <= cam.near) & (z1 <= cam.near))
+
+
+def _projected_lengths(segs, cam: _Camera) -> np.ndarray:
+    """On-screen length (pixels, from the lens centre) of segments in front of the camera."""
+    P0, P1 = (np.stack(cam.project([segs[:, k], segs[:, k + 1], segs[:, k + 2]], [0.0, 0.0]), axis=1) for k in (0, 3))
+    return np.linalg.norm(P1 - P0, axis=1)
 
 
 def _cylinder_weight(C, cam, qs) -> float:
