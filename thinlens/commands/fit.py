@@ -32,7 +32,8 @@ def main(argv=None):
     ap.add_argument("scene")
     ap.add_argument("target")
     ap.add_argument("--init", default=None, help="F,A: start at focus_dist F, defocus_angle A (default: blind search)")
-    ap.add_argument("--spp", type=int, default=None, help="samples per pixel of the final stage (default: the scene's sampler, at least 64; "
+    ap.add_argument("--spp", type=int, default=None,
+                    help="samples per pixel of the final stage (default: the scene's sampler, at least 64; "
                          "fewer where the refinement predicts the precision goal met with a margin)")
     ap.add_argument("--precision", type=float, default=None,
                     help="relative stderr wanted on both parameters (default 0.005); 0: one final stage")
