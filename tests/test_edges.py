@@ -347,7 +347,7 @@ def test_segments_wholly_in_or_out_of_view_are_decided_from_their_endpoints(exam
     one of 257 points possibly visible, one called out of view none (random segments in front of,
     behind and across the near plane, on and off the film, at a wide lens)."""
     from thinlens.camera import set_lens
-    from thinlens.edges import _Camera, _segments_in_view
+    from thinlens.edges.table import _Camera, _segments_in_view
     s = set_lens(example("spheres", width=48, height=32), focus_dist=3.0, defocus_angle=20.0)
     cam = _Camera(s, 3.0, 20.0)
     rng = np.random.default_rng(0)

@@ -486,7 +486,7 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
             # the kind, not the spec, in the message: Python shows a warning once per message, and the fit's
             # estimated filter (target_filter="estimate") takes a new width at every refit
             warnings.warn(f"jacobian: the edge term with a {s.pixel_filter.kind} pixel_filter weights edge points "
-                          "by the filter's kernel (thinlens.edges._splat); unlike the box's, it is not yet "
+                          "by the filter's kernel (thinlens.edges.estimator._splat); unlike the box's, it is not yet "
                           "validated against finite differences (one of 4 pixel-level projections was 3.3 se "
                           "off on spheres.xml)", stacklevel=2)
         jac = jac + _edges.boundary_jacobian(scene, s, spp=_edges.edge_spp(n_spp), seed=int(seed), integrator=integ)

@@ -1,0 +1,265 @@
+"""The film's projection and the lens (:class:`_Camera`), and where each curve may be seen: its visible
+parameter range and on-screen length, the weights the estimator samples curves by."""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..sensor import _matrix
+from .curves import _Curves
+
+_DEG = math.pi / 180.0
+
+
+# Geometry shared by the sampling-weight table (numpy, float64) and the estimator (Dr.Jit,
+# Float64): points and vectors are lists of three component arrays, ``xp`` names the array
+# library's functions.
+
+class _NP:
+    sqrt, sin, cos, where = np.sqrt, np.sin, np.cos, np.where
+
+
+class _DR:
+    sqrt, sin, cos, where = dr.sqrt, dr.sin, dr.cos, dr.select
+
+
+class _Camera:
+    """The film's projection and the lens, as scalars (floats; :meth:`opaque` for Dr.Jit kernels)."""
+
+    def __init__(self, sensor, f, a):
+        film = sensor.film()
+        self.W, self.H = (int(v) for v in film.crop_size())
+        M = _matrix(sensor._camera_to_sample)
+        if (np.abs(M[3] - [0, 0, 1, 0]).max() > 1e-6 or np.abs(M[:2, 3]).max() > 1e-9
+                or abs(M[0, 1]) + abs(M[1, 0]) > 1e-9):
+            raise ValueError("edges: unexpected camera projection")
+        # film position in [0,1]^2 = A * P + b, P the normalised image position
+        self.A = (float(M[0, 0]), float(M[1, 1]))
+        self.b = (float(M[0, 2]), float(M[1, 2]))
+        self.f, self.a = float(f), float(a)
+        self.t = math.tan(a * _DEG / 2)
+        self.dt_da = 0.5 * _DEG * (1 + self.t ** 2)
+        self.near = float(sensor.near_clip)
+        self.pix = (self.W * self.A[0], self.H * self.A[1])  # d(pixel)/dP
+        # the pixel filter (dr_thinlens pixel_filter): an edge point up to its radius outside the
+        # image still weighs on the border pixels
+        pf = getattr(sensor, "pixel_filter", None)
+        self.filter = None if pf is None or pf.is_identity else pf
+        self.reach = 0.0 if self.filter is None else float(self.filter.radius)
+        self.n_reach = int(math.ceil(self.reach))  # pixels the splat reaches on each side
+        self.density = None if self.filter is None else _density_table(self.filter)
+
+    def opaque(self) -> "_Camera":
+        """A copy whose lens-dependent scalars are opaque Dr.Jit Float64 values: kernels traced
+        with it are compiled once, not once per lens (literals would be baked into the kernel)."""
+        c = object.__new__(_Camera)
+        c.__dict__.update(self.__dict__)
+        op = lambda v: dr.opaque(mi.Float64, v)  # noqa: E731
+        c.A, c.b, c.pix = tuple(map(op, self.A)), tuple(map(op, self.b)), tuple(map(op, self.pix))
+        c.f, c.t, c.dt_da, c.near = op(self.f), op(self.t), op(self.dt_da), op(self.near)
+        # the filter as data, not literals: a filter of another width (the fit's estimated blur) reuses the kernel
+        c.reach = op(self.reach)
+        c.density = None if self.density is None else mi.Float64(self.density)
+        return c
+
+    def project(self, x, u):
+        """Pixel position (px, py) of camera-space points x seen from lens points f t u."""
+        s = self.t * (1 - self.f / x[2])
+        return [(x[i] / x[2] + s * u[i]) * self.pix[i] + self.b[i] * (self.W, self.H)[i] for i in (0, 1)]
+
+    def direction(self, p, o):
+        """Direction (camera space, not normalised) of the ray from lens point o through pixel position p.
+
+        The ray passes through the pixel position's point on the focal plane z = f.
+        """
+        q = [self.f * ((p[i] / (self.W, self.H)[i] - self.b[i]) / self.A[i]) for i in (0, 1)] + [self.f]
+        return [q[i] - o[i] for i in range(3)]
+
+    def possibly_visible(self, x, margin_pix=2.0):
+        """numpy (n, 3) points that some lens point may see on the film (z > near, within CoC + margin + filter)."""
+        margin_pix = margin_pix + self.reach
+        z = x[:, 2]
+        ok = z > self.near
+        zs = np.where(ok, z, 1.0)
+        p0 = np.stack(self.project([x[:, 0], x[:, 1], zs], [0.0, 0.0]), axis=1)
+        coc = self.t * np.abs(1 - self.f / zs)[:, None] * np.abs(np.array(self.pix)) + margin_pix
+        inside = np.all((p0 > -coc) & (p0 < np.array([self.W, self.H]) + coc), axis=1)
+        return ok & inside
+
+
+def _element_table(cv: _Curves, cam: _Camera, K=256, chunk=256):
+    """Per curve: parameter range (segments clipped to where they can be seen) and sampling weight."""
+    elems = []  # (kind, index, q0, q1, weight)
+    qs = (np.arange(K) + 0.5) / K
+    for i, (c, R) in enumerate(cv.spheres):
+        d = np.linalg.norm(c)
+        if d <= R * (1 + 1e-6):
+            continue
+        x, _ = _rim(list(c), R, [0.0, 0.0, 0.0], qs, _NP)
+        elems.append((_SPHERE, i, 0.0, 1.0, float(_visible_lengths(np.stack(x, axis=1)[None], cam, closed=True)[0])))
+    for i, (c, e1, e2) in enumerate(cv.circles):
+        phi = 2 * np.pi * qs[:, None]
+        x = c + np.cos(phi) * e1 + np.sin(phi) * e2
+        elems.append((_CIRCLE, i, 0.0, 1.0, float(_visible_lengths(x[None], cam, closed=True)[0])))
+    for i, C in enumerate(cv.cylinders):
+        elems.append((_CYL, i, 0.0, 1.0, _cylinder_weight(C, cam, qs)))
+    elems += _segment_elements(np.asarray(cv.segs, dtype=np.float64).reshape(-1, 13), cam, K, chunk)
+    if not elems:
+        return elems
+    w = np.array([e[4] for e in elems])
+    floor = 1e-3 * max(w.sum(), 1e-12) / len(w)
+    return [(k, i, q0, q1, max(wi, floor)) for (k, i, q0, q1, _), wi in zip(elems, w)]
+
+
+def _segment_elements(segs, cam: _Camera, K, chunk):
+    """Element rows (kind, index, q0, q1, weight) of the segments that may be seen, in index order.
+
+    Most segments (a mesh's edges) lie wholly on or wholly off the film, and that is decided from their
+    endpoints: the projection from the lens centre maps a segment in front of the camera to a segment,
+    the film rectangle widened by the margin is convex, and the circle of confusion, convex in inverse
+    depth, is largest at an endpoint. A segment wholly in view is seen over [0, 1] at its projected
+    length; one wholly out is not seen. The others, ``chunk`` at a time: the visible part of each on a
+    dense set of points, then its length from ``K`` points.
+    """
+    if len(segs) == 0:
+        return []
+    inside, outside = _segments_in_view(segs[:, 0:3], segs[:, 3:6], cam)
+    rows = [(int(i), 0.0, 1.0, float(w)) for i, w in zip(np.flatnonzero(inside), _projected_lengths(segs[inside], cam))]
+    dense = np.linspace(0.0, 1.0, 2049)
+    lin = np.linspace(0.0, 1.0, K)
+    rest = np.flatnonzero(~inside & ~outside)
+    for s0 in range(0, len(rest), chunk):
+        idx = rest[s0:s0 + chunk]
+        p0, p1 = segs[idx, 0:3, None], segs[idx, 3:6, None]  # (m, 3, 1)
+        x = np.swapaxes(p0 + dense * (p1 - p0), 1, 2)  # (m, dense, 3)
+        vis = cam.possibly_visible(x.reshape(-1, 3)).reshape(len(x), -1)
+        seen = np.flatnonzero(vis.any(axis=1))
+        if len(seen) == 0:
+            continue
+        first = np.argmax(vis[seen], axis=1)
+        last = len(dense) - 1 - np.argmax(vis[seen, ::-1], axis=1)
+        q0, q1 = dense[np.maximum(first - 1, 0)], dense[np.minimum(last + 1, len(dense) - 1)]
+        tau = q0[:, None] + (q1 - q0)[:, None] * lin  # (m', K)
+        xq = np.swapaxes(p0[seen] + tau[:, None, :] * (p1[seen] - p0[seen]), 1, 2)
+        rows += [(int(idx[i]), float(a), float(b), float(w))
+                 for i, a, b, w in zip(seen, q0, q1, _visible_lengths(xq, cam, closed=False))]
+    return [(_SEG, i, a, b, w) for i, a, b, w in sorted(rows)]
+
+
+def _segments_in_view(p0, p1, cam: _Camera, margin_pix=2.0):
+    """Per segment (camera-space endpoints (m, 3)): (every point possibly visible, none is), as
+    :meth:`_Camera.possibly_visible` would find on its points; a segment neither goes to the dense test."""
+    m = margin_pix + cam.reach
+    z0, z1 = p0[:, 2], p1[:, 2]
+    front = (z0 > cam.near) & (z1 > cam.near)
+    P0, P1 = (np.stack(cam.project([p[:, 0], p[:, 1], np.where(front, p[:, 2], 1.0)], [0.0, 0.0]), axis=1)
+              for p in (p0, p1))
+    size = np.array([cam.W, cam.H], dtype=np.float64)
+    inside = front & np.all((P0 > -m) & (P0 < size + m) & (P1 > -m) & (P1 < size + m), axis=1)
+    with np.errstate(divide="ignore"):
+        blur = cam.t * np.maximum(*(np.abs(1 - cam.f / np.where(front, z, 1.0)) for z in (z0, z1)))
+    coc = blur[:, None] * np.abs(np.array(cam.pix)) + m
+    lo, hi = np.minimum(P0, P1), np.maximum(P0, P1)
+    off = front & np.any((hi <= -coc) | (lo >= size + coc), axis=1)
+    return inside, off | ((z0 <= cam.near) & (z1 <= cam.near))
+
+
+def _projected_lengths(segs, cam: _Camera) -> np.ndarray:
+    """On-screen length (pixels, from the lens centre) of segments in front of the camera."""
+    P0, P1 = (np.stack(cam.project([segs[:, k], segs[:, k + 1], segs[:, k + 2]], [0.0, 0.0]), axis=1) for k in (0, 3))
+    return np.linalg.norm(P1 - P0, axis=1)
+
+
+def _cylinder_weight(C, cam, qs) -> float:
+    """Mean on-screen length of a cylinder's silhouette lines from the lens centre and four
+    rim points (from the centre alone they vanish when it lies inside the infinite cylinder)."""
+    r = cam.f * cam.t
+    lens = [(0.0, 0.0), (r, 0.0), (-r, 0.0), (0.0, r), (0.0, -r)]
+    total = 0.0
+    for ox, oy in lens:
+        x, _, valid = _cyl_silhouette(list(C), [ox, oy, 0.0], qs, _NP)
+        if not np.any(valid):
+            continue
+        pts = np.stack(np.broadcast_arrays(*x), axis=1)  # (K, 3): line 1 then line 2
+        half = len(qs) // 2
+        total += float(_visible_lengths(np.stack([pts[:half], pts[half:]]), cam, closed=False).sum())
+    return total / len(lens)
+
+
+def _visible_lengths(x, cam, closed):
+    """On-screen length (pixels, seen from the lens centre) of the possibly visible parts of m polylines x (m, K, 3)."""
+    m, K = x.shape[:2]
+    flat = x.reshape(-1, 3)
+    vis = cam.possibly_visible(flat, margin_pix=2.0).reshape(m, K)
+    zsafe = np.where((flat[:, 2] > cam.near)[:, None], flat, np.array([0.0, 0.0, 1.0]))
+    p = np.stack(cam.project([zsafe[:, 0], zsafe[:, 1], zsafe[:, 2]], [0.0, 0.0]), axis=1).reshape(m, K, 2)
+    if closed:
+        seg = np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2)
+        ok = vis & np.roll(vis, -1, axis=1)
+    else:
+        seg = np.linalg.norm(p[:, 1:] - p[:, :-1], axis=2)
+        ok = vis[:, 1:] & vis[:, :-1]
+    return np.sum(np.where(ok, seg, 0.0), axis=1)
+
+
+def _rim(c, R, o, q, xp):
+    """Rim (silhouette circle) of spheres (c, R) seen from points o, at parameters q in [0,1).
+
+    Returns x and dx/dq (component lists). Rim: centre c - (R^2/d) w, radius
+    R sqrt(1 - R^2/d^2), in the plane normal to w = (c - o)/d.
+    """
+    v = [c[i] - o[i] for i in range(3)]
+    d = xp.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    w = [vi / d for vi in v]
+    m = [c[i] - (R * R / d) * w[i] for i in range(3)]
+    r2 = (R / d) * (R / d)
+    rho = R * xp.sqrt(xp.where(r2 < 1, 1 - r2, 0.0))
+    # orthonormal frame (Duff et al.)
+    sign = xp.where(w[2] >= 0, 1.0, -1.0)
+    aa = -1.0 / (sign + w[2])
+    bb = w[0] * w[1] * aa
+    e1 = [1 + sign * w[0] * w[0] * aa, sign * bb, -sign * w[0]]
+    e2 = [bb, sign + w[1] * w[1] * aa, -w[1]]
+    phi = 2 * math.pi * q
+    cp, sp = xp.cos(phi), xp.sin(phi)
+    x = [m[i] + rho * (cp * e1[i] + sp * e2[i]) for i in range(3)]
+    dx = [2 * math.pi * rho * (cp * e2[i] - sp * e1[i]) for i in range(3)]
+    return x, dx
+
+
+def _cyl_silhouette(C, o, q, xp):
+    """Silhouette lines of cylinders C (21 columns: c, A by columns, A^-1 row-major) seen from o.
+
+    q in [0, 0.5) walks one line from z = 0 to 1, [0.5, 1) the other. In object space the
+    lines touch the unit circle where p.(ol - p) = 0, ol = A^-1 (o - c): p = ol/r^2 +- sqrt(1 -
+    1/r^2) ol_perp/r (r = |ol.xy|; none when r <= 1, o inside the infinite cylinder). Like a
+    sphere's rim they slide as o moves, along the view ray: the normal velocity is the fixed
+    point's. Returns x, dx/dq (component lists) and the valid mask.
+    """
+    ol = [sum(C[12 + 3 * i + j] * (o[j] - C[j]) for j in range(3)) for i in range(2)]
+    r2 = ol[0] * ol[0] + ol[1] * ol[1]
+    valid = r2 > 1.0 + 1e-9
+    r2s = xp.where(valid, r2, 2.0)
+    sgn = xp.where(q < 0.5, 1.0, -1.0)
+    z = xp.where(q < 0.5, 2.0 * q, 2.0 * q - 1.0)
+    k = sgn * xp.sqrt(1.0 - 1.0 / r2s) / xp.sqrt(r2s)
+    pl = [ol[0] / r2s - k * ol[1], ol[1] / r2s + k * ol[0], z]
+    x = [C[i] + sum(C[3 + 3 * kk + i] * pl[kk] for kk in range(3)) for i in range(3)]
+    dx = [2.0 * C[9 + i] for i in range(3)]
+    return x, dx, valid
+
+
+_SPHERE, _CIRCLE, _SEG, _CYL = 0, 1, 2, 3
+
+
+#: Entries of the splat's table of the pixel filter's normalised 1D kernel over [-radius, radius]
+#: (linear interpolation: within 1e-6 of the kernel for the smooth ones).
+DENSITY_TABLE = 4096
+
+
+def _density_table(pf) -> np.ndarray:
+    """The normalised kernel k(x) / ∫k of ``pf`` at DENSITY_TABLE + 1 points evenly over [-radius, radius]."""
+    return np.asarray(pf.density(np.linspace(-pf.radius, pf.radius, DENSITY_TABLE + 1)), dtype=np.float64)
