@@ -9,8 +9,8 @@ import numpy as np
 def gains(imgs, target, weight, xp=np):
     """Per-channel gain between renders and the target (the exposure nuisance), shape (C,).
 
-    ``imgs``: one render (H, W, C) or two independent ones (2, H, W, C);
-    ``weight`` (H, W, 1) 0/1. One render: the ratio of masked sums
+    ``imgs``: one render (H, W, C), or two independent ones (2, H, W, C), or
+    pairs of them (..., 2, H, W, C), a gain each (..., C); ``weight`` (H, W, 1). One render: the ratio of masked sums
     sum(w T) / sum(w I), which the render's noise does not bias (least squares
     would: sum(I^2) carries the noise variance) and which barely depends on the
     lens (defocus moves light about, it does not add or remove it). Two
@@ -18,9 +18,9 @@ def gains(imgs, target, weight, xp=np):
     denominator's expectation |E I|^2 carries no noise variance. A channel
     without signal keeps gain 1. ``xp``: numpy, or jax.numpy inside the objectives.
     """
-    if imgs.ndim == 4:
-        num = xp.sum(weight * target * (imgs[0] + imgs[1]), axis=(0, 1)) * 0.5
-        den = xp.sum(weight * imgs[0] * imgs[1], axis=(0, 1))
+    if imgs.ndim >= 4:
+        num = xp.sum(weight * target * (imgs[..., 0, :, :, :] + imgs[..., 1, :, :, :]), axis=(-3, -2)) * 0.5
+        den = xp.sum(weight * imgs[..., 0, :, :, :] * imgs[..., 1, :, :, :], axis=(-3, -2))
     else:
         num = xp.sum(weight * target, axis=(0, 1))
         den = xp.sum(weight * imgs, axis=(0, 1))

@@ -37,6 +37,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..camera import film_size, sensor_of
+from .level import gains
 from .run import _seeds
 from .uncertainty import pair_variance
 
@@ -168,14 +169,10 @@ class Windows:
     def residuals(self, pairs) -> np.ndarray:
         """g I - T, masked, of pairs (n, 2, ...) of renders, one pair a lens, g each pair's exposure gain
         (:func:`gains`, for all lenses at once)."""
-        w, t = self.weight, self.target
         if not self.fit_gain:
-            return (pairs - t) * w
-        num = np.einsum("hwc,nhwc->nc", w * t, pairs[:, 0] + pairs[:, 1]) * 0.5
-        den = np.einsum("hwc,nhwc->nc", np.broadcast_to(w, t.shape), pairs[:, 0] * pairs[:, 1])
-        ok = (den > 1e-30 * np.maximum(np.abs(num), 1e-300)) & (num > 0)
-        g = np.where(ok, num / np.where(ok, den, 1.0), 1.0)
-        return (g[:, None, None, None, :] * pairs - t) * w
+            return (pairs - self.target) * self.weight
+        g = gains(pairs, self.target, self.weight)
+        return (g[:, None, None, None, :] * pairs - self.target) * self.weight
 
 
 # --------------------------------------------------------------------------

@@ -252,9 +252,9 @@ def first_spp(p: _Problem, stages, mc_var) -> int:
         return p.spp
     lens, mc = mc_var
     goal = (cfg.spp_margin * cfg.precision * lens) ** 2
-    spp = refine_spp(p)
+    spp = spp_b = refine_spp(p)
     while spp < p.spp:
-        if np.all(np.isfinite(mc)) and np.all(mc * (refine_spp(p) / 2) / spp <= goal):
+        if np.all(np.isfinite(mc)) and np.all(mc * (spp_b / 2) / spp <= goal):
             return spp
         spp *= 2
     return p.spp
