@@ -358,3 +358,79 @@ def test_segments_wholly_in_or_out_of_view_are_decided_from_their_endpoints(exam
     vis = cam.possibly_visible((p0[:, None] + q[:, None] * (p1 - p0)[:, None]).reshape(-1, 3)).reshape(4000, -1)
     assert inside.sum() > 300 and outside.sum() > 300 and (~inside & ~outside).sum() > 300
     assert np.all(vis[inside]) and not np.any(vis[outside])
+
+
+def test_coincident_segments_are_listed_once():
+    """Collinear rows that overlap are cut at every end: a stretch two rows cover becomes one always-row
+    (flag 1, no normals), a stretch one row covers keeps that row; disjoint rows on one line, and
+    near but distinct lines, are left alone."""
+    from thinlens.edges.coincident import merge_segments
+
+    def row(p0, p1, flag=0.0, n=(0, 0, 1)):
+        return np.concatenate([p0, p1, n, n, [flag]]).astype(float)
+    x = np.array([1.0, 0, 0])
+    base = np.array([0.3, -0.2, 5.0])
+    rows = np.array([row(base, base + 2 * x, 2.0),           # [0, 2]
+                     row(base + 3 * x, base + 1 * x, 0.0),   # [1, 3], reversed
+                     row(base + 4 * x, base + 5 * x, 1.0),   # [4, 5]: on the line, overlaps nothing
+                     row(base + [0, 1e-3, 0], base + [2, 1e-3, 0], 1.0),  # a near, distinct line
+                     row([0, 0, 7.0], [0, 1.0, 7.0], 1.0)])  # elsewhere
+    out = merge_segments(rows, scale=10.0)
+    on_line = out[np.all(np.abs(out[:, [1, 2, 4, 5]] - [-0.2, 5.0, -0.2, 5.0]) < 1e-9, axis=1)]
+    spans = sorted((min(r[0], r[3]) - 0.3, max(r[0], r[3]) - 0.3, r[12]) for r in on_line)
+    assert np.allclose([s[:2] for s in spans], [(0, 1), (1, 2), (2, 3), (4, 5)]), spans
+    assert [s[2] for s in spans] == [2.0, 1.0, 0.0, 1.0]
+    shared = on_line[np.isclose(np.minimum(on_line[:, 0], on_line[:, 3]), 1.3)][0]
+    assert not np.any(shared[6:12])
+    assert len(out) == len(on_line) + 2
+    assert len(merge_segments(rows[:1], scale=10.0)) == 1
+
+
+def test_shapes_that_share_a_border_count_it_once(tmp_path):
+    """Borders two shapes share are one discontinuity, not two: a backdrop of two rectangles of two
+    colours side by side, a floor meeting it at its lower border, a cylinder capped by two disks, and
+    a ball made of two OBJ halves of two colours (as a renderer's export splits a mesh by material),
+    under a constant sky. Listed once each, the full Jacobian matches the finite differences; listed
+    twice, the shared borders' jumps counted double and Blender's two-tone ground gave a Jacobian of
+    2.0x the finite differences (docs/edges.md, "Shared borders")."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    nu, nv = 24, 12
+    verts = [[math.sin(math.pi * j / nv) * math.cos(2 * math.pi * i / nu), math.cos(math.pi * j / nv),
+              math.sin(math.pi * j / nv) * math.sin(2 * math.pi * i / nu)] for j in range(nv + 1) for i in range(nu)]
+    halves = {0: [], 1: []}
+    for j in range(nv):
+        for i in range(nu):
+            a, b = j * nu + i, j * nu + (i + 1) % nu
+            halves[int(j >= nv // 2)] += [[a, b, a + nu], [b, b + nu, a + nu]]
+    shapes = {}
+    for k, faces in halves.items():
+        obj = tmp_path / f"half{k}.obj"
+        obj.write_text("".join("v %f %f %f\n" % tuple(v) for v in verts)
+                       + "".join("f %d %d %d\n" % (f[0] + 1, f[1] + 1, f[2] + 1) for f in faces))
+        shapes[f"half{k}"] = {"type": "obj", "filename": str(obj), "face_normals": True,
+                              "to_world": T().translate([-0.9, 0.35, 5.0]).rotate([1, 0, 0], 70).scale(0.6),
+                              "bsdf": _twosided([0.9, 0.5, 0.1] if k else [0.2, 0.3, 0.9])}
+    shapes.update({
+        # the backdrop fills the view; the floor meets its lower border (a concave corner)
+        "back_l": {"type": "rectangle", "to_world": T().translate([-3.5, 1.2, 9.0]).rotate([0, 1, 0], 180).scale([3.5, 2.0, 1]),
+                   "bsdf": _twosided([0.8, 0.8, 0.8])},
+        "back_r": {"type": "rectangle", "to_world": T().translate([3.5, 1.2, 9.0]).rotate([0, 1, 0], 180).scale([3.5, 2.0, 1]),
+                   "bsdf": _twosided([0.15, 0.1, 0.1])},
+        "floor": {"type": "rectangle", "to_world": T().translate([0.0, -0.8, 6.0]).rotate([1, 0, 0], -90).scale([7, 3, 1]),
+                  "bsdf": _twosided([0.4, 0.6, 0.3])},
+        "cyl": {"type": "cylinder", "p0": [0.9, -0.3, 4.5], "p1": [1.1, 0.5, 5.2], "radius": 0.3,
+                "bsdf": _twosided([0.1, 0.8, 0.3])}})
+    axis = np.array([0.2, 0.8, 0.7])
+    for k, (c, n) in enumerate((([0.9, -0.3, 4.5], -axis), ([1.1, 0.5, 5.2], axis))):
+        shapes[f"cap{k}"] = {"type": "disk", "bsdf": _twosided([0.9, 0.2, 0.6]),
+                             "to_world": T().translate(c).look_at([0, 0, 0], n, [1, 0, 0] if k else [0, 0, 1]).scale(0.3)}
+    sc = mi.load_dict(_sky_scene(shapes))
+    from thinlens.edges.curves import _scene_curves
+    from thinlens.sensor import _matrix
+    lens = dict(focus_dist=5.5, defocus_angle=4.0)
+    diff, tol = _full_vs_fd(sc, lens)
+    print(f"\nshared borders: worst |J - FD| / tolerance = {np.max(np.abs(diff) / tol):.2f}")
+    assert np.all(np.abs(diff) <= tol), (diff, tol)
+    cv, _ = _scene_curves(tl.load_scene(sc, **lens), np.linalg.inv(_matrix(mi.ScalarTransform4f())), 0.2)
+    assert len(cv.circles) == 2  # the cylinder's rims and its caps' borders: one circle each

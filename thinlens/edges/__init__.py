@@ -35,7 +35,8 @@ Estimator (:func:`boundary_jacobian`): N samples; each draws a lens point u,
 and a point on the scene's candidate discontinuity curves -- the rim circle of
 each sphere from o, the border of each disk and rectangle, the non-flat,
 seam and boundary edges of each triangle mesh (a smooth mesh edge only where
-it is a silhouette from o) -- by a stratified 1D sample along all curves
+it is a silhouette from o), each border that shapes share listed once
+(:mod:`.coincident`) -- by a stratified 1D sample along all curves
 together, weighted by their approximate on-screen length. The point is
 projected to the film from o; the scene's integrator gives the radiance of
 camera rays from o through the film points at ±ε and ±4ε pixel along the

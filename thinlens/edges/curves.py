@@ -1,11 +1,12 @@
 """The scene's candidate discontinuity curves in camera space: sphere rims, disk, rectangle and cylinder
-borders, a mesh's non-flat, seam and boundary edges (numpy, float64)."""
+borders, a mesh's non-flat, seam and boundary edges (numpy, float64); borders shapes share, once."""
 from __future__ import annotations
 
 import mitsuba as mi
 import numpy as np
 
 from ..sensor import _matrix
+from .coincident import merge_coincident
 
 
 def _np(x) -> np.ndarray:
@@ -173,6 +174,7 @@ def _scene_curves(scene, w2c: np.ndarray, lens_r: float):
             seg = _polygon_crossing(rects[i], rects[j])
             if seg is not None:
                 cv.segs.append(np.concatenate([seg[0], seg[1], np.zeros(6), [1.0]]))
+    merge_coincident(cv)  # shapes that meet along a border list it once each
     return cv, skipped
 
 
