@@ -151,3 +151,26 @@ def test_blender_default_filter_estimated_through_the_cli(tmp_path):
     fits = sorted({(e["fit"], e["target_filter"]) for e in d["history"]})
     assert [k for k, _ in fits] == list(range(len(fits))) and len(fits) >= 2
     assert fits[0][1] == "box" and fits[-1][1] == d["target_filter"]
+
+
+def test_the_goal_is_judged_at_the_lens_the_joint_step_reports():
+    """The last fit met the goal narrowly (0.4995% on the angle); the joint step in (lens, s) lowers the angle by
+    0.4%, and the same stderr is then 0.5015% of it: the result says the goal is missed, with the warning."""
+    from thinlens.fitting.diagnostics import BlurStep
+    from thinlens.fitting.result import FitResult
+    from thinlens.fitting.target_blur import _combine
+    a = 2.2
+    last = FitResult(focus_dist=5.2, defocus_angle=a, focus_dist_stderr=0.005, defocus_angle_stderr=0.004995 * a,
+                     status="converged", message="final", precision=0.005, precision_met=True, spp=1024)
+    cfg = FitConfig()
+
+    def combined(da):
+        step = BlurStep(step=np.array([0.0, da, 0.001]), stderr=0.001, covariance=np.eye(3), gram=np.eye(3),
+                        separable=0.5)
+        return _combine([(0.09, "blurred-box:0.3", last, step)], True, cfg)
+    moved = combined(-0.004 * a)
+    assert moved.defocus_angle == pytest.approx(0.996 * a)
+    assert not moved.precision_met and moved.status == "converged"
+    assert any(w.startswith("precision: stderrs") and "0.5%" in w for w in moved.warnings), moved.warnings
+    kept = combined(+0.004 * a)  # a larger angle: the same stderr is a smaller part of it
+    assert kept.precision_met and not any(w.startswith("precision") for w in kept.warnings)

@@ -20,7 +20,7 @@ from .level import Level
 from .result import FitResult
 from .run import Run
 from .scene import _max_blur_px, choose_integrator, scene_depths
-from .stages import (_corner_gap, _final, _precision_met, _refine_starts, _scale, _stage_stats, _Stages, _starts,
+from .stages import (_corner_gap, _final, _precision_met, _precision_warning, _refine_starts, _scale, _stage_stats, _Stages, _starts,
                      _status, _uncertainty, _weighted, first_spp, warm_up)
 from .target_blur import ESTIMATE, estimate_target_filter
 
@@ -125,9 +125,7 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         status = _status(ok, lens, se, _max_blur_px(p.scene, lens, depths), corner, config, p.warnings)
         precision_met = _precision_met(lens, se, config.precision)
         if status == "converged" and not precision_met and config.precision:
-            p.warnings.append(f"precision: stderrs {100 * se[0] / lens[0]:.2g}% and {100 * se[1] / lens[1]:.2g}% "
-                              f"miss the goal of {100 * config.precision:.2g}% at {spp_used} spp (max_spp "
-                              f"{p.max_spp}); raise max_spp or lower the goal")
+            p.warnings.append(_precision_warning(lens, se, config.precision, spp_used, p.max_spp))
     except Exception as e:
         err = bridge.take_error()
         if err is not None:

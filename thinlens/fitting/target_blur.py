@@ -43,6 +43,7 @@ from ..camera import with_target_filter
 from ..filters import parse
 from .config import FitConfig
 from .result import FitResult
+from .stages import _precision_met, _precision_warning
 
 #: ``target_filter`` value of :func:`thinlens.fit` for an unknown filter, estimated as a nuisance.
 ESTIMATE = "estimate"
@@ -166,6 +167,11 @@ def _combine(fits, settled, config) -> FitResult:
     # at the box with a positive step under the evidence the box fit stands; a step off the lens' range is not taken
     if (s > 0 or d[2] <= 0) and f > 0 and 0 < a < 180:
         out.focus_dist, out.defocus_angle = f, a
+        # the goal holds for the stderrs relative to the lens reported: the step can tip a fit that met it narrowly
+        lens, se = (f, a), (out.focus_dist_stderr, out.defocus_angle_stderr)
+        out.precision_met = _precision_met(lens, se, config.precision)
+        if result.precision_met and not out.precision_met and out.status == "converged":
+            out.warnings.append(_precision_warning(lens, se, config.precision, out.spp))
     est = s + float(d[2])
     out.target_blur, out.target_blur_stderr = est, float(step.stderr)
     out.message += (f"; the target's pixel filter estimated over {len(fits)} fits: the box blurred by a "
