@@ -25,6 +25,22 @@ REL_TOL = 1e-6
 CELL = 1e-4
 
 
+def row_labels(keys: np.ndarray) -> np.ndarray:
+    """Labels 0..m-1 of the distinct rows of the integer array ``keys`` (n, d), in their lexicographic order:
+    ``np.unique(keys, axis=0, return_inverse=True)[1]``, by a lexsort of the columns (unique's structured
+    sort was most of the merge's time on a 13k-segment scene: 0.065 s a call, 0.028 s with this)."""
+    keys = np.asarray(keys).reshape(len(keys), -1)
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.lexsort(keys.T[::-1])
+    ordered = keys[order]
+    new = np.ones(len(keys), dtype=np.int64)
+    new[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
+    labels = np.empty(len(keys), dtype=np.int64)
+    labels[order] = np.cumsum(new) - 1
+    return labels
+
+
 def _components(labels_a: np.ndarray, labels_b: np.ndarray) -> np.ndarray:
     """Connected components of items linked when they share a label in either labelling: (n,) component ids."""
     comp = np.arange(len(labels_a))
@@ -43,8 +59,7 @@ def _near_groups(keys: np.ndarray, cell: np.ndarray) -> np.ndarray:
     """Group ids of rows of ``keys`` (n, d) whose values may lie within a tolerance far below ``cell``:
     the same cell of a grid, or of that grid shifted by half a cell (a pair that straddles one grid's cell
     border in some coordinate does not straddle the other's there)."""
-    labs = [np.unique(np.floor(keys / cell + s).astype(np.int64), axis=0, return_inverse=True)[1].ravel()
-            for s in (0.0, 0.5)]
+    labs = [row_labels(np.floor(keys / cell + s).astype(np.int64)) for s in (0.0, 0.5)]
     return _components(*labs)
 
 

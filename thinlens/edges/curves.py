@@ -6,7 +6,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..sensor import _matrix
-from .coincident import merge_coincident
+from .coincident import merge_coincident, row_labels
 
 
 def _np(x) -> np.ndarray:
@@ -31,8 +31,7 @@ class _Curves:
         # Weld vertices by position: meshes split vertices at normal/uv seams (e.g. the cube).
         scale = max(1e-12, float(np.abs(V).max()))
         key = np.round(V / (scale * 1e-7)).astype(np.int64)
-        _, weld = np.unique(key, axis=0, return_inverse=True)
-        weld = weld.ravel()
+        weld = row_labels(key)
         Fw = weld[F]
         e = np.concatenate([Fw[:, [0, 1]], Fw[:, [1, 2]], Fw[:, [2, 0]]])          # welded
         eo = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])            # original ids
