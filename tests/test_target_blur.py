@@ -6,6 +6,7 @@ route on a rendered scene with depth, with Blender's default filter, through
 the command line.
 """
 import contextlib
+import dataclasses
 import io
 import json
 import math
@@ -164,13 +165,20 @@ def test_the_goal_is_judged_at_the_lens_the_joint_step_reports():
                      status="converged", message="final", precision=0.005, precision_met=True, spp=1024)
     cfg = FitConfig()
 
-    def combined(da):
+    def combined(da, fit=last):
         step = BlurStep(step=np.array([0.0, da, 0.001]), stderr=0.001, covariance=np.eye(3), gram=np.eye(3),
                         separable=0.5)
-        return _combine([(0.09, "blurred-box:0.3", last, step)], True, cfg)
+        return _combine([(0.09, "blurred-box:0.3", fit, step)], True, cfg)
     moved = combined(-0.004 * a)
     assert moved.defocus_angle == pytest.approx(0.996 * a)
     assert not moved.precision_met and moved.status == "converged"
     assert any(w.startswith("precision: stderrs") and "0.5%" in w for w in moved.warnings), moved.warnings
     kept = combined(+0.004 * a)  # a larger angle: the same stderr is a smaller part of it
     assert kept.precision_met and not any(w.startswith("precision") for w in kept.warnings)
+    # the other way: a fit that missed narrowly (with its warning) and a step that raises the angle
+    missed = dataclasses.replace(last, defocus_angle_stderr=0.005005 * a, precision_met=False,
+                                 warnings=["precision: stderrs 0.096% and 0.5% miss the goal of 0.5% at 1024 spp"])
+    met = combined(+0.004 * a, missed)
+    assert met.precision_met and not any(w.startswith("precision") for w in met.warnings), met.warnings
+    assert not combined(-0.004 * a, missed).precision_met
+    assert len([w for w in combined(-0.004 * a, missed).warnings if w.startswith("precision")]) == 1

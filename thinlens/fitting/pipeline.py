@@ -20,8 +20,8 @@ from .level import Level
 from .result import FitResult
 from .run import Run
 from .scene import _max_blur_px, choose_integrator, scene_depths
-from .stages import (_corner_gap, _final, _precision_met, _precision_warning, _refine_starts, _scale, _stage_stats, _Stages, _starts,
-                     _status, _uncertainty, _weighted, first_spp, warm_up)
+from .stages import (_corner_gap, _final, _precision_met, _precision_warning, _refine_starts, _scale, _stage_stats,
+                     _Stages, _starts, _status, _uncertainty, _weighted, first_spp, warm_up)
 from .target_blur import ESTIMATE, estimate_target_filter
 
 

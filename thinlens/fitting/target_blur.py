@@ -170,8 +170,10 @@ def _combine(fits, settled, config) -> FitResult:
         # the goal holds for the stderrs relative to the lens reported: the step can tip a fit that met it narrowly
         lens, se = (f, a), (out.focus_dist_stderr, out.defocus_angle_stderr)
         out.precision_met = _precision_met(lens, se, config.precision)
-        if result.precision_met and not out.precision_met and out.status == "converged":
-            out.warnings.append(_precision_warning(lens, se, config.precision, out.spp))
+        if out.precision_met != result.precision_met:  # the last fit's precision warning, if any, no longer holds
+            out.warnings = [w for w in out.warnings if not w.startswith("precision: stderrs")]
+            if not out.precision_met and out.status == "converged":
+                out.warnings.append(_precision_warning(lens, se, config.precision, out.spp))
     est = s + float(d[2])
     out.target_blur, out.target_blur_stderr = est, float(step.stderr)
     out.message += (f"; the target's pixel filter estimated over {len(fits)} fits: the box blurred by a "
