@@ -392,7 +392,7 @@ def test_shapes_that_share_a_border_count_it_once(tmp_path):
     a ball made of two OBJ halves of two colours (as a renderer's export splits a mesh by material),
     under a constant sky. Listed once each, the full Jacobian matches the finite differences; listed
     twice, the shared borders' jumps counted double and Blender's two-tone ground gave a Jacobian of
-    2.0x the finite differences (docs/edges.md, "Shared borders")."""
+    about twice the finite differences (docs/edges.md, "Shared borders")."""
     import mitsuba as mi
     T = mi.ScalarTransform4f
     nu, nv = 24, 12

@@ -5,9 +5,9 @@ across it: a curve listed twice adds the jump twice. Shapes that meet along a
 border list it once each: a mesh split by material (Blender exports one mesh
 per material), two ground meshes of two colours, a floor rectangle meeting a
 wall's border, a cylinder capped by disks, a mesh decal on a rectangle's
-border. Measured on the Cycles scene (``tests/data/cycles``: two ground
-meshes sharing their borders), the "ad" Jacobian was 2.0x the finite
-differences before the merge.
+border. Without the merge, the "ad" Jacobian on the Cycles scene
+(``tests/data/cycles``: two ground meshes sharing their borders) is about
+twice the finite differences (docs/edges.md, "Shared borders").
 
 Segments (rows p0, p1, na, nb, flag of :class:`thinlens.edges.curves._Curves`)
 are merged where they are collinear and overlap: each stretch covered by one
