@@ -434,3 +434,55 @@ def test_shapes_that_share_a_border_count_it_once(tmp_path):
     assert np.all(np.abs(diff) <= tol), (diff, tol)
     cv, _ = _scene_curves(tl.load_scene(sc, **lens), np.linalg.inv(_matrix(mi.ScalarTransform4f())), 0.2)
     assert len(cv.circles) == 2  # the cylinder's rims and its caps' borders: one circle each
+
+
+def test_edge_budget_follows_the_two_terms_noise():
+    """edges.edge_budget: the pilot where the edge term's noise is small beside the interior's, the cap
+    where the interior term has none (an emission-only scene), levels pilot * 4^k in between at the
+    count that minimises the noise per cost, n = spp sqrt(V_e / (V_i EDGE_COST))."""
+    from thinlens.edges import budget as B
+    spp, pilot = 64.0, 4.0
+    jac = np.ones((4, 4, 3, 2))  # squared norm of the channel sums: 16 * 9 per parameter
+    unit = np.full((4, 4, 2), 9.0 / 16)  # variance summed over pixels: 9 per parameter
+
+    def budget(v_i, v_e):  # per-sample relative variances of the two terms
+        return B.edge_budget(spp, unit * v_i / spp, unit * v_e / pilot, pilot, jac)
+    assert budget(1.0, 0.0) == pilot
+    assert budget(1.0, 1e-3) == pilot
+    assert budget(0.0, 1.0) == B.MAX_EDGE_SPP_RATIO * spp
+    assert budget(1.0, 1e6) == B.MAX_EDGE_SPP_RATIO * spp
+    for level in (1, 2):  # the best count at a level, and a factor sqrt(4) either side of it, round to it
+        v_e = B.EDGE_COST * (pilot * 4 ** level / spp) ** 2
+        for k in (0.55, 1.0, 1.8):
+            assert budget(1.0, v_e * k ** 2) == pilot * 4 ** level, (level, k)
+
+
+def test_area_lit_interior_draws_more_edge_samples_and_stays_unbiased():
+    """On the Cornell box the area light's border in view is a jump of 15 against walls under 2: the
+    pilot's edge noise is most of the Jacobian's, so jacobian(method="ad") draws the edge term again
+    at a higher budget. Measured (32x24, 16 spp, 8 seeds): its seed-to-seed spread is well under the
+    pilot budget's (edge_spp=edges.edge_spp(spp)), and the two means agree within their errors."""
+    import mitsuba as mi
+    from thinlens.edges import budget as B
+    chosen = []
+    orig = B.edge_budget
+
+    def spy(*a, **k):
+        chosen.append(orig(*a, **k) / a[0])
+        return chosen[-1] * a[0]
+    sc = tl.load_scene(mi.load_dict(_cornell(32, 24, 16)))
+    lens = dict(focus_dist=2.6, defocus_angle=4.0)
+    B.edge_budget = spy
+    try:
+        adapt = np.array([tl.jacobian(sc, spp=16, seed=s, **lens, method="ad")[1] for s in range(8)]).sum(3)
+    finally:
+        B.edge_budget = orig
+    pilot = np.array([tl.jacobian(sc, spp=16, seed=s, **lens, method="ad", edge_spp=E.edge_spp(16))[1]
+                      for s in range(8)]).sum(3)
+    assert min(chosen) > E.EDGE_SPP_RATIO
+    spread = [np.sqrt(x.var(0, ddof=1).sum((0, 1))) for x in (adapt, pilot)]
+    print(f"\nedge budget {sorted(set(chosen))} x spp; spread adaptive / pilot: {spread[0] / spread[1]}")
+    assert np.all(spread[0] < 0.6 * spread[1])
+    d = adapt.mean(0).sum((0, 1)) - pilot.mean(0).sum((0, 1))
+    se = np.sqrt(adapt.sum((1, 2)).var(0, ddof=1) / 8 + pilot.sum((1, 2)).var(0, ddof=1) / 8)
+    assert np.all(np.abs(d) <= 3.5 * se), (d, se)

@@ -45,6 +45,7 @@ import numpy as np
 
 from .backend import new_scope
 from .camera import film_size, sensor_of
+from .edges import edge_spp
 from .render import RenderError, _first_line, jacobian, render, render_windows
 
 jax.config.update("jax_enable_x64", True)
@@ -107,7 +108,11 @@ class Renderer:
                                          integrator=self.integrator))
 
     def jacobian(self, f, a, seed, spp):
-        kw = {} if self.edges is True else {"edges": self.edges}
+        # the edge term at the pilot's fixed share of spp: a quieter Jacobian costs the fit more than it
+        # saves (docs/fit.md, "Which Jacobian")
+        kw = {"edge_spp": edge_spp(spp or sensor_of(self.scene).sampler().sample_count())}
+        if self.edges is not True:
+            kw["edges"] = self.edges
         return self._call(f"jacobian at lens {_lens(f, a)}",
                           lambda: jacobian(self.scene, focus_dist=f, defocus_angle=a, spp=spp or None, seed=seed,
                                            integrator=self.integrator, method=self.method, **kw))

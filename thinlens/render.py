@@ -376,7 +376,7 @@ def flow_applies(scene, integrator=None) -> bool:
 
 
 def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None, method: str = "flow",
-             edges: bool = True):
+             edges: bool = True, edge_spp: float | None = None):
     """Image and its lens Jacobian.
 
     Returns ``(image, jac)``: image (H, W, C) float32, jac (H, W, C, 2) with
@@ -398,9 +398,11 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     ``path``: Mitsuba's PRB integrators detach the primary ray). With
     ``edges=True`` (default) the boundary term of primary visibility -- occlusion
     edges and creases moving across the pixels as the lens changes -- is added,
-    estimated by :func:`thinlens.edges.boundary_jacobian` with
-    ``edges.edge_spp(spp)`` edge samples per pixel and the same integrator for the radiance either side
-    of an edge (see docs/edges.md). ``edges=False`` (with either method) gives
+    estimated by :func:`thinlens.edges.boundary_jacobian` with the same
+    integrator for the radiance either side of an edge (see docs/edges.md).
+    ``edge_spp``: its edge samples per pixel; None (default): ``edges.edge_spp(spp)``, or more
+    where that pilot's noise against the interior term's says so (:func:`thinlens.edges.budgeted_boundary_jacobian`;
+    box-filtered films). ``edges=False`` (with either method) gives
     the AD interior term only, which is biased wherever silhouettes are visible.
 
     With a box pixel filter (as the examples) the interior term is computed per
@@ -474,10 +476,12 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
                                  for c in range(3)], axis=-1).reshape(H, W, 3) / np.float32(n_spp)
             out = pixel_mean(radiance)
             jac = np.stack([pixel_mean(g) for g in grads], axis=-1)
+            interior_var = _pixel_variance(grads, jac, n_spp, W, H)
             del radiance, grads, sampler  # free the per-sample arrays before the edge term
         else:
             out, grads = forward_tangents(integ, scene, s, (f, a), seed=seed, spp=n_spp)
             jac = np.stack(grads, axis=-1)
+            interior_var = None
     finally:
         dr.disable_grad(f, a)
         p.update()
@@ -489,9 +493,20 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
                           "by the filter's kernel (thinlens.edges.estimator._splat); unlike the box's, it is not yet "
                           "validated against finite differences (one of 4 pixel-level projections was 3.3 se "
                           "off on spheres.xml)", stacklevel=2)
-        jac = jac + _edges.boundary_jacobian(scene, s, spp=_edges.edge_spp(n_spp), seed=int(seed), integrator=integ)
+        if edge_spp is None:
+            jac = jac + _edges.budgeted_boundary_jacobian(scene, s, integ, n_spp, int(seed), jac, interior_var)
+        else:
+            jac = jac + _edges.boundary_jacobian(scene, s, spp=edge_spp, seed=int(seed), integrator=integ)
     _check_finite(out, jac, focus_dist, defocus_angle)
     return out, jac
+
+
+def _pixel_variance(grads, jac, n_spp, W, H):
+    """(H, W, 2) variance of each pixel's mean of the channel-summed tangents, from their samples' squares."""
+    sq = np.stack([np.array(dr.block_reduce(dr.ReduceOp.Add, dr.square(g[0] + g[1] + g[2]), n_spp), dtype=np.float64)
+                   for g in grads], axis=-1).reshape(H, W, 2)
+    m = jac.sum(axis=2, dtype=np.float64)
+    return np.maximum(sq / n_spp - m * m, 0.0) / max(n_spp - 1, 1)
 
 
 def _check_finite(out, jac, focus_dist, defocus_angle):

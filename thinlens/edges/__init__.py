@@ -56,8 +56,10 @@ non-uniformly scaled sphere -- are skipped with an :class:`EdgeFallbackWarning`
 naming them: their outlines get the interior term only.
 """
 from __future__ import annotations
+from .budget import budgeted_boundary_jacobian, edge_budget
 from .curves import EdgeFallbackWarning
 from .estimator import DEFAULT_EDGE_SPP, EDGE_SPP_RATIO, EPS_PIX, MIN_EDGE_SAMPLES, boundary_jacobian, edge_spp
 
 __all__ = ["DEFAULT_EDGE_SPP", "EDGE_SPP_RATIO", "EPS_PIX", "MIN_EDGE_SAMPLES", "EdgeFallbackWarning",
-           "boundary_jacobian", "edge_spp"]
+           "boundary_jacobian", "budgeted_boundary_jacobian",
+           "edge_budget", "edge_spp"]

@@ -16,10 +16,10 @@ from .table import _CIRCLE, _CYL, _DR, _SEG, _SPHERE, DENSITY_TABLE, _Camera, _c
 
 #: Edge samples per pixel that :func:`boundary_jacobian` draws when called on its own.
 DEFAULT_EDGE_SPP = 16
-#: ``render.jacobian(edges=True)`` draws ``EDGE_SPP_RATIO * spp`` edge samples per pixel
-#: (:func:`edge_spp`; fractions allowed, at least MIN_EDGE_SAMPLES in all). Both standard errors fall as 1/sqrt(samples), so their ratio is
-#: set by this constant; at 1/16 the edge term's SE measured 0.07-0.12 of the interior
-#: term's on the projections of spheres.xml and box_wall.xml (docs/edges.md, "Budget"):
+#: ``render.jacobian(edges=True)``'s pilot draws ``EDGE_SPP_RATIO * spp`` edge samples per pixel
+#: (:func:`edge_spp`; fractions allowed, at least MIN_EDGE_SAMPLES in all), and more where its noise
+#: against the interior term's says so (:mod:`.budget`). At 1/16 the edge term's SE measured 0.07-0.12
+#: of the interior term's on the projections of spheres.xml and box_wall.xml (docs/edges.md, "Budget"):
 #: under 1.5 % of the Jacobian's variance.
 EDGE_SPP_RATIO = 1.0 / 16.0
 MIN_EDGE_SAMPLES = 1024
@@ -186,20 +186,28 @@ def _filter_weight(cam, x):
     return dr.select((t >= 0) & (t <= DENSITY_TABLE), w, 0.0)
 
 
-def _splat(acc, values, p, active, cam):
+def _splat(acc, values, p, active, cam, sq=None):
     """Add values[c][j] of edge points at pixel positions p to the pixels whose filter covers them.
 
     The boundary term weighs an edge point by the pixel's filter at that point,
     k_p(s): the box's indicator -- the pixel under the point -- or, with a
     dr_thinlens ``pixel_filter``, the normalised kernel k(s - c_q) (separable,
     x and y) of every pixel q whose centre c_q is within the filter's radius
-    (:func:`_filter_weight`). ``cam``: :meth:`_Camera.opaque`'s copy.
+    (:func:`_filter_weight`). ``cam``: :meth:`_Camera.opaque`'s copy. ``sq``
+    (optional, per parameter j): accumulators of the squares of the channel
+    sums, for the estimate's variance.
     """
-    if cam.filter is None:
-        pix = mi.UInt32(dr.floor(p[1])) * cam.W + mi.UInt32(dr.floor(p[0]))
+    def add(w, pix, ok):
         for c, row in enumerate(values):
             for j, v in enumerate(row):
-                dr.scatter_reduce(dr.ReduceOp.Add, acc[c][j], v, pix, active)
+                dr.scatter_reduce(dr.ReduceOp.Add, acc[c][j], v if w is None else v * w, pix, ok)
+        if sq is not None:
+            for j in range(len(sq)):
+                v = sum(row[j] for row in values)
+                v = v if w is None else v * w
+                dr.scatter_reduce(dr.ReduceOp.Add, sq[j], v * v, pix, ok)
+    if cam.filter is None:
+        add(None, mi.UInt32(dr.floor(p[1])) * cam.W + mi.UInt32(dr.floor(p[0])), active)
         return
     n = cam.n_reach
     base = [mi.Int32(dr.floor(p[i])) for i in (0, 1)]
@@ -210,19 +218,16 @@ def _splat(acc, values, p, active, cam):
             qx = base[0] + dx
             w = _filter_weight(cam, p[0] - (mi.Float64(qx) + 0.5)) * wy
             ok = active & (qx >= 0) & (qx < cam.W) & (qy >= 0) & (qy < cam.H) & (w != 0)
-            pix = mi.UInt32(dr.select(ok, qy * cam.W + qx, 0))
-            for c, row in enumerate(values):
-                for j, v in enumerate(row):
-                    dr.scatter_reduce(dr.ReduceOp.Add, acc[c][j], v * w, pix, ok)
+            add(w, mi.UInt32(dr.select(ok, qy * cam.W + qx, 0)), ok)
 
 
 def edge_spp(spp: int) -> float:
-    """Edge samples per pixel that ``render.jacobian(edges=True)`` draws for ``spp`` primal samples."""
+    """Edge samples per pixel of ``render.jacobian(edges=True)``'s pilot (and of the fit's Jacobians) at ``spp``."""
     return EDGE_SPP_RATIO * spp
 
 
 def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, spp=DEFAULT_EDGE_SPP,
-                      seed=0, integrator=None, max_batch=1 << 20):
+                      seed=0, integrator=None, max_batch=1 << 20, variance=False):
     """Boundary term of ∂image/∂(focus_dist, defocus_angle): numpy (H, W, C, 2), float32.
 
     ``scene``: a scene loaded with :func:`thinlens.load_scene`; ``sensor`` its
@@ -238,6 +243,11 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
     Sampling, the four radiance rays of each sample and the splat to pixels
     run in one Dr.Jit kernel per batch of ``max_batch`` samples; the lens enters it
     as opaque values, so one kernel serves every lens of a film size and budget.
+
+    ``variance=True`` returns ``(jac, var)``: var (H, W, 2) float64, the
+    estimated variance of each pixel's channel sum of jac (from the samples'
+    squares, as if they were independent: the stratified lens and curve
+    samples make it an upper bound).
     """
     if sensor is None:
         sensor = sensor_of(scene)
@@ -251,8 +261,13 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
     cam = _Camera(sensor, f, a)
     C = 3
     out = np.zeros((cam.H * cam.W, C, 2))
+    var = np.zeros((cam.H, cam.W, 2))
+
+    def result():
+        jac = out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
+        return (jac, var) if variance else jac
     if sensor.is_pinhole:  # every lens point is the centre: nothing moves to first order
-        return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
+        return result()
     w2c = np.linalg.inv(_matrix(sensor.to_world))
     cv, skipped = _scene_curves(scene, w2c, f * cam.t)
     if skipped:
@@ -262,13 +277,14 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
                       EdgeFallbackWarning, stacklevel=3)
     elems = _element_table(cv, cam)
     if not elems:
-        return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
+        return result()
     tabs = _Tables(cv, elems)
     camo = cam.opaque()
     n_total = max(MIN_EDGE_SAMPLES, int(math.ceil(spp * cam.W * cam.H)))
     eps = EPS_PIX
     with dr.suspend_grad():
         acc = [[dr.zeros(mi.Float64, cam.H * cam.W) for _ in range(2)] for _ in range(C)]
+        sq = [dr.zeros(mi.Float64, cam.H * cam.W) for _ in range(2)] if variance else None
         for batch, start in enumerate(range(0, n_total, max_batch)):
             n = min(max_batch, n_total - start)
             seeds = [dr.opaque(mi.UInt32, int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, 3 * batch + j)[0]))
@@ -286,9 +302,13 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
                 q = [p[j] + offset * nrm[j] for j in (0, 1)]
                 return _radiance(scene, sensor, integrator, camo, o, q, n, rseed, active)
             dL = (2.0 * L(-eps) - L(-4 * eps)) - (2.0 * L(eps) - L(4 * eps))
-            _splat(acc, [[mi.Float64(dL[c]) * g[j] / n_total for j in range(2)] for c in range(C)], p, active, camo)
-            dr.eval(acc)  # one kernel: samples, the four radiance rays, the splat
+            _splat(acc, [[mi.Float64(dL[c]) * g[j] / n_total for j in range(2)] for c in range(C)], p, active, camo,
+                   sq)
+            dr.eval(acc, sq)  # one kernel: samples, the four radiance rays, the splat
         for c in range(C):
             for j in range(2):
                 out[:, c, j] = np.array(acc[c][j])
-    return out.reshape(cam.H, cam.W, C, 2).astype(np.float32)
+        if variance:  # each sample's term x_i / N: Var(sum) = N Var(x / N) ~ sum (x / N)^2 - sum^2 / N
+            for j in range(2):
+                var[..., j] = np.maximum(np.array(sq[j]) - out[:, :, j].sum(1) ** 2 / n_total, 0.0).reshape(cam.H, cam.W)
+    return result()
