@@ -486,3 +486,35 @@ def test_area_lit_interior_draws_more_edge_samples_and_stays_unbiased():
     d = adapt.mean(0).sum((0, 1)) - pilot.mean(0).sum((0, 1))
     se = np.sqrt(adapt.sum((1, 2)).var(0, ddof=1) / 8 + pilot.sum((1, 2)).var(0, ddof=1) / 8)
     assert np.all(np.abs(d) <= 3.5 * se), (d, se)
+
+
+def test_curves_are_kept_by_content_and_follow_a_changed_scene():
+    """The edge term's curves are kept between calls (a mesh's welded edges, the scene's merged curves)
+    by a digest of what they are built from: the same as built afresh at every lens, and new where the
+    scene's geometry changes (a mesh's vertices moved through mi.traverse)."""
+    import mitsuba as mi
+    from thinlens.edges import curves as CV
+    from thinlens.sensor import _matrix
+    sc = tl.load_scene(example_path("box_wall"))
+    w2c = np.linalg.inv(_matrix(C.sensor_of(sc).to_world))
+
+    def curves(lens_r, fresh):
+        if fresh:
+            CV._MESHES.clear()
+            CV._MERGED.clear()
+        cv, _ = CV._scene_curves(sc, w2c, lens_r)
+        return np.asarray(cv.segs), len(cv.spheres), len(cv.circles)
+
+    def same(a, b):
+        return a[1:] == b[1:] and a[0].shape == b[0].shape and np.array_equal(a[0], b[0])
+    for lens_r in (0.3, 0.05, 0.3):
+        assert same(curves(lens_r, False), curves(lens_r, True))
+    before = curves(0.3, False)
+    params = mi.traverse(sc)
+    key = next(k for k in params.keys() if k.endswith("vertex_positions"))
+    v = np.array(params[key]).reshape(-1, 3)
+    params[key] = mi.Float((v + [0.4, 0.0, 0.0]).ravel())
+    params.update()
+    moved = curves(0.3, False)
+    assert not same(moved, before)
+    assert same(moved, curves(0.3, True))

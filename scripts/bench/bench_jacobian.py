@@ -2,6 +2,7 @@
 
     .venv/bin/python scripts/bench/bench_jacobian.py --out DIR                    # every scene (~15 min, 2 cores)
     .venv/bin/python scripts/bench/bench_jacobian.py --scenes meshes,spheres --no-ad
+    .venv/bin/python scripts/bench/bench_jacobian.py --scenes cycles,interior --ad-pilot --no-flow
 
 Per scene, in a fresh process (its own kernel cache), after one warm-up call
 each, interleaved rounds of: ``thinlens.render`` (primal), ``jacobian(method=
@@ -9,8 +10,10 @@ each, interleaved rounds of: ``thinlens.render`` (primal), ``jacobian(method=
 term); the fastest of ``--repeat`` rounds each, as a ratio to the render's.
 Then each method's seed-to-seed noise (pixels, over the norm of the mean, from
 ``--seeds`` seeds) and its *efficiency*, 1 / (noise^2 x seconds): the cost of
-the Jacobian to a given noise; printed as flow's over ad's. Writes
-DIR/bench_jacobian.csv and .md.
+the Jacobian to a given noise; printed as flow's over ad's. ``--ad-pilot``
+adds ``jacobian(method="ad", edge_spp=edges.edge_spp(spp))``, the edge term
+at its pilot's share (the fit's), and prints the chosen budget's efficiency
+over it (docs/edges.md, "Budget"). Writes DIR/bench_jacobian.csv and .md.
 """
 from __future__ import annotations
 
@@ -41,15 +44,20 @@ def _noise(js):
     return float(np.sqrt(js.var(0, ddof=1).sum() / (m ** 2).sum()))
 
 
-def measure(name, spp, repeat, seeds, with_ad):
+def measure(name, spp, repeat, seeds, with_ad, with_flow=True, with_pilot=False):
     """One scene, in this process: seconds and noise per method (a dict)."""
     import thinlens as tl
+    from thinlens.edges import edge_spp
     sc = jacobian_scene(name, spp)
     f, a = ALL[name][1]
-    fns = {"render": lambda s: tl.render(sc, spp=spp, seed=s, focus_dist=f, defocus_angle=a),
-           "flow": lambda s: tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=s, method="flow")}
+    fns = {"render": lambda s: tl.render(sc, spp=spp, seed=s, focus_dist=f, defocus_angle=a)}
+    if with_flow:
+        fns["flow"] = lambda s: tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=s, method="flow")
     if with_ad:
         fns["ad"] = lambda s: tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=s, method="ad")
+    if with_pilot:
+        fns["adpilot"] = lambda s: tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=s, method="ad",
+                                               edge_spp=edge_spp(spp))
     for fn in fns.values():
         fn(0)
     ts = {k: [] for k in fns}
@@ -67,10 +75,13 @@ def measure(name, spp, repeat, seeds, with_ad):
         out[f"{k}_ratio"] = min(ts[k]) / out["render_s"]
         out[f"{k}_noise_f"] = _noise([j[..., 0] for j in js])
         out[f"{k}_noise_a"] = _noise([j[..., 1] for j in js])
-    if with_ad:
-        for p in ("f", "a"):
-            out[f"efficiency_{p}"] = ((out[f"ad_noise_{p}"] ** 2 * out["ad_ratio"])
-                                      / (out[f"flow_noise_{p}"] ** 2 * out["flow_ratio"]))
+    def efficiency(k, over, p):  # k's efficiency over ``over``'s
+        return (out[f"{over}_noise_{p}"] ** 2 * out[f"{over}_ratio"]) / (out[f"{k}_noise_{p}"] ** 2 * out[f"{k}_ratio"])
+    for p in ("f", "a"):
+        if with_ad and with_flow:
+            out[f"efficiency_{p}"] = efficiency("flow", "ad", p)
+        if with_ad and with_pilot:
+            out[f"budget_efficiency_{p}"] = efficiency("ad", "adpilot", p)
     return out
 
 
@@ -81,18 +92,21 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--no-ad", action="store_true", help="time the flow estimator only")
+    ap.add_argument("--no-flow", action="store_true", help="leave the flow estimator out")
+    ap.add_argument("--ad-pilot", action="store_true", help="also the ad Jacobian at its edge term's pilot share")
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: measure one scene, print JSON
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
     if a.one:
-        print("RESULT " + json.dumps(measure(a.one, a.spp, a.repeat, a.seeds, not a.no_ad)))
+        print("RESULT " + json.dumps(measure(a.one, a.spp, a.repeat, a.seeds, not a.no_ad, not a.no_flow, a.ad_pilot)))
         return
     rows = []
     for name in [s for s in a.scenes.split(",") if s]:
         if name not in ALL:
             ap.error(f"--scenes: unknown scene {name!r}; expected some of {', '.join(ALL)}")
         cmd = [sys.executable, str(HERE), "--one", name, "--spp", str(a.spp), "--repeat", str(a.repeat),
-               "--seeds", str(a.seeds)] + (["--no-ad"] if a.no_ad else [])
+               "--seeds", str(a.seeds)] + [flag for flag, on in (("--no-ad", a.no_ad), ("--no-flow", a.no_flow),
+                                                                  ("--ad-pilot", a.ad_pilot)) if on]
         p = subprocess.run(cmd, capture_output=True, text=True)
         line = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
         if p.returncode or not line:
@@ -100,11 +114,14 @@ def main(argv=None):
             continue
         r = json.loads(line[0][7:])
         rows.append(r)
-        msg = (f"{name:12} {r['width']}x{r['height']} {r['spp']} spp: render {r['render_s']:.2f} s; flow "
-               f"{r['flow_ratio']:.2f}x, noise/norm {r['flow_noise_f']:.3f} / {r['flow_noise_a']:.3f}")
-        if "ad_ratio" in r:
-            msg += (f"; ad {r['ad_ratio']:.2f}x, noise/norm {r['ad_noise_f']:.3f} / {r['ad_noise_a']:.3f}; "
-                    f"flow's efficiency over ad's {r['efficiency_f']:.1f} / {r['efficiency_a']:.1f}")
+        msg = f"{name:12} {r['width']}x{r['height']} {r['spp']} spp: render {r['render_s']:.2f} s"
+        for k in ("flow", "ad", "adpilot"):
+            if f"{k}_ratio" in r:
+                msg += f"; {k} {r[f'{k}_ratio']:.2f}x, noise/norm {r[f'{k}_noise_f']:.3f} / {r[f'{k}_noise_a']:.3f}"
+        if "efficiency_f" in r:
+            msg += f"; flow's efficiency over ad's {r['efficiency_f']:.1f} / {r['efficiency_a']:.1f}"
+        if "budget_efficiency_f" in r:
+            msg += f"; ad's over its pilot budget's {r['budget_efficiency_f']:.1f} / {r['budget_efficiency_a']:.1f}"
         print(msg, flush=True)
     if a.out and rows:
         a.out.mkdir(parents=True, exist_ok=True)
@@ -113,14 +130,22 @@ def main(argv=None):
             wr = csv.DictWriter(fh, fieldnames=keys)
             wr.writeheader()
             wr.writerows(rows)
-        md = ["| scene | size, spp | flow / render | ad / render | noise/norm flow (f · angle) | "
-              "noise/norm ad (f · angle) | flow's efficiency over ad's (f · angle) |", "|---|---|---|---|---|---|---|"]
+        cols = [k for k in ("flow", "ad", "adpilot") if any(f"{k}_ratio" in r for r in rows)]
+        eff = [(k, t) for k, t in (("efficiency", "flow's efficiency over ad's"),
+                                   ("budget_efficiency", "ad's efficiency over its pilot budget's"))
+               if any(f"{k}_f" in r for r in rows)]
+        md = ["| scene | size, spp | " + " | ".join(f"{k} / render" for k in cols) + " | "
+              + " | ".join(f"noise/norm {k} (f · angle)" for k in cols)
+              + "".join(f" | {t} (f · angle)" for _, t in eff) + " |",
+              "|---|---|" + "---|" * (2 * len(cols) + len(eff))]
+
+        def cell(r, key, fmt):
+            return fmt.format(*[r[k] for k in key]) if all(k in r for k in key) else "–"
         for r in rows:
-            ad = "ad_ratio" in r
-            md.append(f"| {r['scene']} | {r['width']}x{r['height']}, {r['spp']} | {r['flow_ratio']:.2f} | "
-                      + (f"{r['ad_ratio']:.2f}" if ad else "–") + f" | {r['flow_noise_f']:.3f} · {r['flow_noise_a']:.3f} | "
-                      + (f"{r['ad_noise_f']:.3f} · {r['ad_noise_a']:.3f} | {r['efficiency_f']:.1f} · {r['efficiency_a']:.1f} |"
-                         if ad else "– | – |"))
+            md.append(f"| {r['scene']} | {r['width']}x{r['height']}, {r['spp']} | "
+                      + " | ".join(cell(r, (f"{k}_ratio",), "{:.2f}") for k in cols) + " | "
+                      + " | ".join(cell(r, (f"{k}_noise_f", f"{k}_noise_a"), "{:.3f} · {:.3f}") for k in cols)
+                      + "".join(" | " + cell(r, (f"{k}_f", f"{k}_a"), "{:.1f} · {:.1f}") for k, _ in eff) + " |")
         (a.out / "bench_jacobian.md").write_text("\n".join(md) + "\n")
 
 

@@ -2,6 +2,9 @@
 borders, a mesh's non-flat, seam and boundary edges (numpy, float64); borders shapes share, once."""
 from __future__ import annotations
 
+import collections
+import hashlib
+
 import mitsuba as mi
 import numpy as np
 
@@ -28,6 +31,19 @@ class _Curves:
 
     def add_mesh(self, V: np.ndarray, F: np.ndarray, has_normals: bool, lens_r: float):
         """Edges of a triangle mesh (camera-space vertices V, faces F) that can be discontinuities."""
+        self.segs.extend(_mesh_edges(V, F, has_normals).rows(lens_r))
+
+
+class _MeshEdges:
+    """A mesh's welded edges in camera space, before the lens: seg-table rows (p0, p1, na, nb, flag), one per
+    welded edge group, which are kept at every lens, and what the silhouette test from the lens needs
+    (vectorised over the edges: a Python loop cost ~1 s per 20k triangles).
+
+    flag: 0 = a candidate only where a silhouette from o, 1 = always, 2 = unless hidden (both
+    faces away from o, closed mesh). Boundary (or non-manifold) edges: always.
+    """
+
+    def __init__(self, V: np.ndarray, F: np.ndarray, has_normals: bool):
         # Weld vertices by position: meshes split vertices at normal/uv seams (e.g. the cube).
         scale = max(1e-12, float(np.abs(V).max()))
         key = np.round(V / (scale * 1e-7)).astype(np.int64)
@@ -43,8 +59,7 @@ class _Curves:
         e, eo, fid = e[order], eo[order], fid[order]
         new = np.ones(len(e), bool)
         new[1:] = np.any(e[1:] != e[:-1], axis=1)
-        group = np.cumsum(new) - 1
-        count = np.bincount(group)
+        count = np.bincount(np.cumsum(new) - 1)
         first = np.flatnonzero(new)
         Vw = np.zeros((weld.max() + 1, 3))
         Vw[weld] = V
@@ -57,32 +72,58 @@ class _Curves:
             vol = np.sum(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])))
             if vol < 0:
                 fn = -fn
-        self.segs.extend(_mesh_edge_rows(Vw, e, eo, fid, fn, first, count, has_normals, closed, lens_r))
+        p0, p1 = Vw[e[first, 0]], Vw[e[first, 1]]
+        second = np.minimum(first + 1, len(e) - 1)
+        boundary = count != 2
+        na, nb = fn[fid[first]], fn[fid[second]]
+        seam = np.any(eo[first] != eo[second], axis=1)
+        flat = np.einsum("ij,ij->i", na, nb) > 1.0 - 1e-6
+        always = seam | (not has_normals) & ~flat
+        inside = flat & ~seam  # a flat patch's inside: nothing
+        flag = np.where(boundary, 1.0, np.where(always, 2.0 if closed else 1.0, 0.0))
+        normals = np.where(boundary[:, None], 0.0, np.concatenate([na, nb], axis=1))
+        self.all = np.concatenate([p0, p1, normals, flag[:, None]], axis=1)
+        self.kept = boundary | (~inside & always)
+        self.tested = ~self.kept & ~inside  # kept where the lens may see both faces' sides
+        # n.(x - o) over |o| <= lens_r ranges over n.x -+ lens_r |n_xy|
+        self.sa, self.sb = np.einsum("ij,ij->i", na, p0), np.einsum("ij,ij->i", nb, p0)
+        self.ha, self.hb = np.hypot(na[:, 0], na[:, 1]), np.hypot(nb[:, 0], nb[:, 1])
+
+    def rows(self, lens_r: float) -> list:
+        """The rows that can be discontinuities from some lens point within ``lens_r`` of the centre."""
+        ra, rb = lens_r * self.ha, lens_r * self.hb
+        maybe_sil = ~(((self.sa - ra > 0) & (self.sb - rb > 0)) | ((self.sa + ra < 0) & (self.sb + rb < 0)))
+        return list(self.all[self.kept | (self.tested & maybe_sil)])
 
 
-def _mesh_edge_rows(Vw, e, eo, fid, fn, first, count, has_normals, closed, lens_r):
-    """Seg-table rows (p0, p1, na, nb, flag) of a mesh's candidate edges, one per welded edge group
-    (vectorised over the edges: a Python loop cost ~1 s per 20k triangles).
+#: Meshes' edge tables and scenes' merged curves kept, keyed by their content (a digest of the arrays
+#: they are built from): a fit calls the edge term at one pose many times.
+CACHE_SIZE = 32
+_MESHES: collections.OrderedDict = collections.OrderedDict()
+_MERGED: collections.OrderedDict = collections.OrderedDict()
 
-    flag: 0 = a candidate only where a silhouette from o, 1 = always, 2 = unless hidden (both
-    faces away from o, closed mesh). Boundary (or non-manifold) edges: always.
-    """
-    p0, p1 = Vw[e[first, 0]], Vw[e[first, 1]]
-    second = np.minimum(first + 1, len(e) - 1)
-    boundary = count != 2
-    na, nb = fn[fid[first]], fn[fid[second]]
-    seam = np.any(eo[first] != eo[second], axis=1)
-    flat = np.einsum("ij,ij->i", na, nb) > 1.0 - 1e-6
-    # can the two faces face opposite ways from some lens point? (n·(x - o), |o| <= lens_r)
-    sa, sb = np.einsum("ij,ij->i", na, p0), np.einsum("ij,ij->i", nb, p0)
-    ra, rb = lens_r * np.hypot(na[:, 0], na[:, 1]), lens_r * np.hypot(nb[:, 0], nb[:, 1])
-    maybe_sil = ~(((sa - ra > 0) & (sb - rb > 0)) | ((sa + ra < 0) & (sb + rb < 0)))
-    always = seam | (not has_normals) & ~flat
-    keep = boundary | (~(flat & ~seam) & (always | maybe_sil))  # a flat patch's inside: nothing
-    flag = np.where(boundary, 1.0, np.where(always, 2.0 if closed else 1.0, 0.0))
-    normals = np.where(boundary[:, None], 0.0, np.concatenate([na, nb], axis=1))
-    rows = np.concatenate([p0, p1, normals, flag[:, None]], axis=1)[keep]
-    return list(rows)
+
+def _digest(*arrays) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.digest()
+
+
+def _cached(cache, key, build):
+    if key in cache:
+        cache.move_to_end(key)
+        return cache[key]
+    value = cache[key] = build()
+    if len(cache) > CACHE_SIZE:
+        cache.popitem(last=False)
+    return value
+
+
+def _mesh_edges(V: np.ndarray, F: np.ndarray, has_normals: bool) -> _MeshEdges:
+    return _cached(_MESHES, _digest(V, F, np.array([has_normals])), lambda: _MeshEdges(V, F, has_normals))
 
 
 class EdgeFallbackWarning(UserWarning):
@@ -173,8 +214,21 @@ def _scene_curves(scene, w2c: np.ndarray, lens_r: float):
             seg = _polygon_crossing(rects[i], rects[j])
             if seg is not None:
                 cv.segs.append(np.concatenate([seg[0], seg[1], np.zeros(6), [1.0]]))
-    merge_coincident(cv)  # shapes that meet along a border list it once each
-    return cv, skipped
+    return _merged(cv), skipped
+
+
+def _merged(cv: _Curves) -> _Curves:
+    """``cv`` with the borders shapes share listed once (:func:`merge_coincident`), kept by its content:
+    the same object for the same curves (its readers do not change it)."""
+    arrays = [np.asarray(cv.segs, dtype=np.float64).reshape(-1, 13),
+              np.array([np.concatenate([c, [r]]) for c, r in cv.spheres]).reshape(-1, 4),
+              np.array([np.concatenate(c) for c in cv.circles]).reshape(-1, 9),
+              np.asarray(cv.cylinders, dtype=np.float64).reshape(-1, 21)]
+
+    def build():
+        merge_coincident(cv)  # shapes that meet along a border list it once each
+        return cv
+    return _cached(_MERGED, _digest(*arrays), build)
 
 
 def _polygon_crossing(pa: np.ndarray, pb: np.ndarray):
