@@ -3,13 +3,15 @@
     .venv/bin/python scripts/bench/validate_jacobian.py --out DIR                 # every scene (~40 min, 2 cores)
     .venv/bin/python scripts/bench/validate_jacobian.py --scenes shadow,interior  # some
     .venv/bin/python scripts/bench/validate_jacobian.py --method ad               # the AD + edge-term estimator
+    .venv/bin/python scripts/bench/validate_jacobian.py --method ad --scenes interior --spps 1024 --fd-seeds 8 \
+        --seeds 6 --edge-budget pilot                                              # its edge term at the fit's share
 
 Per scene (64 px wide, the lens of its suite case or example):
 
 - the reference: central differences of the built-in ``thinlens`` with common
   random numbers (``validation.fd_jacobian``), ``--fd-seeds`` seeds at
   ``--fd-spp`` spp, steps 2% of focus_dist and 4% of the angle;
-- ``thinlens.jacobian(method=...)`` at 256, 1024 and 4096 spp, ``--seeds``
+- ``thinlens.jacobian(method=...)`` at ``--spps`` (256, 1024 and 4096), ``--seeds``
   seeds each (other seeds than the reference's).
 
 Both are summed over 8x8-pixel blocks (and channels). A block agrees when
@@ -38,6 +40,7 @@ import numpy as np  # noqa: E402
 import thinlens as tl  # noqa: E402
 from thinlens import camera as C, validation as V  # noqa: E402
 from thinlens.benchmarks import JACOBIAN_SCENES, jacobian_scene  # noqa: E402
+from thinlens.edges import edge_spp  # noqa: E402
 
 BLOCK = 8
 SPPS = (256, 1024, 4096)
@@ -78,45 +81,49 @@ def run(name, a):
     fd = [blocks(V.fd_jacobian(twin, f, ang, spp=a.fd_spp, seed=s, steps=steps)) for s in range(a.fd_seeds)]
     t_fd = time.perf_counter() - t0
     runs, t_j = {}, {}
-    for spp in SPPS:
+    spps = a.spps
+    for spp in spps:
         t0 = time.perf_counter()
-        runs[spp] = [tl.jacobian(sc, focus_dist=f, defocus_angle=ang, spp=spp, seed=1000 + 17 * k, method=a.method)[1]
+        kw = {} if a.edge_budget == "chosen" else {"edge_spp": edge_spp(spp)}
+        runs[spp] = [tl.jacobian(sc, focus_dist=f, defocus_angle=ang, spp=spp, seed=1000 + 17 * k, method=a.method,
+                                 **kw)[1]
                      for k in range(a.seeds)]
         t_j[spp] = (time.perf_counter() - t0) / a.seeds
     fd_m, fd_se = mean_se(fd)
     # the Jacobian's blocks: every run, weighted by its spp; its standard error from the 4096-spp seeds'
-    jb = {spp: np.array([blocks(j) for j in runs[spp]]) for spp in SPPS}
-    wsum = sum(spp * len(jb[spp]) for spp in SPPS)
-    j_m = sum(spp * jb[spp].sum(0) for spp in SPPS) / wsum
-    var1 = np.mean([jb[spp].var(0, ddof=1) * spp for spp in SPPS], axis=0)  # per-unit-spp variance, pooled
+    jb = {spp: np.array([blocks(j) for j in runs[spp]]) for spp in spps}
+    wsum = sum(spp * len(jb[spp]) for spp in spps)
+    j_m = sum(spp * jb[spp].sum(0) for spp in spps) / wsum
+    var1 = np.mean([jb[spp].var(0, ddof=1) * spp for spp in spps], axis=0)  # per-unit-spp variance, pooled
     j_se = np.sqrt(var1 / wsum)
     sig = np.sqrt(fd_se ** 2 + j_se ** 2)
     diff = j_m - fd_m
     ok = np.abs(diff) <= np.maximum(0.05 * np.abs(fd_m), 3 * sig)
     z = diff / np.where(sig > 0, sig, np.inf)
     scale, scale_se = V.scale_error(j_m, fd_m, fd_se, sig)
-    best = sum(spp * np.sum(runs[spp], axis=0) for spp in SPPS) / wsum
-    nz = {spp: noise(runs[spp], best) for spp in SPPS}
+    best = sum(spp * np.sum(runs[spp], axis=0) for spp in spps) / wsum
+    nz = {spp: noise(runs[spp], best) for spp in spps}
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(a.out / f"{name}.npz", fd=np.array(fd), **{f"j{spp}": jb[spp] for spp in SPPS})
+        np.savez_compressed(a.out / f"{name}.npz", fd=np.array(fd), **{f"j{spp}": jb[spp] for spp in spps})
     rows = []
     for p in range(2):
-        pix = [nz[spp][0][p] for spp in SPPS]
-        blk = [nz[spp][1][p] for spp in SPPS]
-        slope = float(np.polyfit(np.log(SPPS), np.log(pix), 1)[0])
+        pix = [nz[spp][0][p] for spp in spps]
+        blk = [nz[spp][1][p] for spp in spps]
+        slope = float(np.polyfit(np.log(spps), np.log(pix), 1)[0]) if len(spps) > 1 else math.nan
         rows.append(dict(scene=name, param=PARAMS[p], blocks=len(ok), agree=int(ok[:, p].sum()),
                          worst_z=float(np.max(np.abs(z[:, p]))), chi2=float(np.mean(z[:, p] ** 2)),
-                         scale=float(scale[p]), scale_se=float(scale_se[p]), noise_256=pix[0], noise_1024=pix[1], noise_4096=pix[2],
-                         block_noise_1024=blk[1], slope=slope))
+                         scale=float(scale[p]), scale_se=float(scale_se[p]),
+                         **{f"noise_{spp}": x for spp, x in zip(spps, pix)},
+                         **{f"block_noise_{spp}": x for spp, x in zip(spps, blk)}, slope=slope))
     print(f"\n== {name} ({what}) {w}x{h}, lens ({f}, {ang}); FD {a.fd_seeds} x {a.fd_spp} spp {t_fd:.0f} s; "
-          f"jacobian[{a.method}] s/call " + ", ".join(f"{spp}: {t_j[spp]:.1f}" for spp in SPPS))
+          f"jacobian[{a.method}] s/call " + ", ".join(f"{spp}: {t_j[spp]:.1f}" for spp in spps))
     for r in rows:
         print(f"  {r['param']:>10}: {r['agree']}/{r['blocks']} blocks within max(5%, 3 sigma), worst |z| "
               f"{r['worst_z']:.2f}, chi2/block {r['chi2']:.2f}, scale error {100 * r['scale']:+.2f} +- {100 * r['scale_se']:.2f}%; "
-              f"noise/norm "
-              f"(pixels) {r['noise_256']:.3f} {r['noise_1024']:.3f} {r['noise_4096']:.3f} at 256/1024/4096 spp, "
-              f"slope {r['slope']:+.2f}; blocks at 1024: {r['block_noise_1024']:.4f}")
+              f"noise/norm (pixels) " + " ".join(f"{r[f'noise_{spp}']:.3f}" for spp in spps)
+              + " at " + "/".join(str(spp) for spp in spps) + f" spp, slope {r['slope']:+.2f}; blocks: "
+              + " ".join(f"{r[f'block_noise_{spp}']:.4f}" for spp in spps))
     sys.stdout.flush()
     return rows
 
@@ -127,15 +134,16 @@ def write(rows, out: Path, a):
         wr = csv.DictWriter(fh, fieldnames=list(rows[0]))
         wr.writeheader()
         wr.writerows(rows)
-    lines = [f"Jacobian method `{a.method}`, {a.width} px wide; FD {a.fd_seeds} seeds x {a.fd_spp} spp; "
+    budget = "" if a.edge_budget == "chosen" else ", edge term at its pilot share"
+    lines = [f"Jacobian method `{a.method}`{budget}, {a.width} px wide; FD {a.fd_seeds} seeds x {a.fd_spp} spp; "
              f"{a.seeds} seeds per spp.", "",
              "| scene | param | blocks within max(5%, 3σ) | worst \\|z\\| | χ²/block | scale error | "
-             "noise/norm 256 · 1024 · 4096 spp | slope |",
+             f"noise/norm {' · '.join(str(spp) for spp in a.spps)} spp | slope |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['scene']} | {r['param']} | {r['agree']}/{r['blocks']} | {r['worst_z']:.2f} | "
-                     f"{r['chi2']:.2f} | {100 * r['scale']:+.2f} ± {100 * r['scale_se']:.2f}% | {r['noise_256']:.3f} · {r['noise_1024']:.3f} · "
-                     f"{r['noise_4096']:.3f} | {r['slope']:+.2f} |")
+                     f"{r['chi2']:.2f} | {100 * r['scale']:+.2f} ± {100 * r['scale_se']:.2f}% | "
+                     + " · ".join(f"{r[f'noise_{spp}']:.3f}" for spp in a.spps) + f" | {r['slope']:+.2f} |")
     (out / "validate.md").write_text("\n".join(lines) + "\n")
 
 
@@ -147,8 +155,12 @@ def main(argv=None):
     ap.add_argument("--fd-spp", type=int, default=4096)
     ap.add_argument("--fd-seeds", type=int, default=3)
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--spps", default=",".join(map(str, SPPS)), help="the Jacobian's spp, comma-separated")
+    ap.add_argument("--edge-budget", default="chosen", choices=("chosen", "pilot"),
+                    help="ad: the edge term at the budget its noise calls for, or at its pilot's share (the fit's)")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
+    a.spps = tuple(int(x) for x in a.spps.split(",") if x)
     names = [s for s in a.scenes.split(",") if s]
     for s in names:
         if s not in SCENES:
