@@ -518,3 +518,18 @@ def test_curves_are_kept_by_content_and_follow_a_changed_scene():
     moved = curves(0.3, False)
     assert not same(moved, before)
     assert same(moved, curves(0.3, True))
+
+
+def test_curve_caches_hold_at_most_their_byte_budget(monkeypatch):
+    """The caches evict their least recently used entries beyond CACHE_BYTES (keeping the newest)."""
+    from thinlens.edges import curves as CV
+    monkeypatch.setattr(CV, "_MESHES", __import__("collections").OrderedDict())
+    rng = np.random.default_rng(0)
+    meshes = [(rng.normal(size=(30, 3)) + [0, 0, 5], rng.integers(0, 30, size=(40, 3))) for _ in range(4)]
+    one = CV._nbytes(CV._MeshEdges(*meshes[0], False))
+    monkeypatch.setattr(CV, "CACHE_BYTES", int(2.5 * one))
+    for V, F in meshes:
+        got = CV._mesh_edges(V, F, False)
+        assert np.array_equal(got.all, CV._MeshEdges(V, F, False).all)
+    assert 1 <= len(CV._MESHES) <= 3 and sum(n for _, n in CV._MESHES.values()) <= 3 * one
+    assert CV._mesh_edges(*meshes[-1], False) is next(reversed(CV._MESHES.values()))[0]

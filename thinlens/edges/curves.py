@@ -97,8 +97,10 @@ class _MeshEdges:
 
 
 #: Meshes' edge tables and scenes' merged curves kept, keyed by their content (a digest of the arrays
-#: they are built from): a fit calls the edge term at one pose many times.
-CACHE_SIZE = 32
+#: they are built from): a fit calls the edge term at one pose many times. Each cache holds at most
+#: CACHE_BYTES of arrays (the four meshes of ``suite.meshes``, 185k triangles, take 37 MB), the least
+#: recently used going first.
+CACHE_BYTES = 256 << 20
 _MESHES: collections.OrderedDict = collections.OrderedDict()
 _MERGED: collections.OrderedDict = collections.OrderedDict()
 
@@ -112,12 +114,24 @@ def _digest(*arrays) -> bytes:
     return h.digest()
 
 
+def _nbytes(value) -> int:
+    """The bytes of the numpy arrays a cached value holds (directly, or in its lists and tuples)."""
+    def size(x):
+        if isinstance(x, np.ndarray):
+            return x.nbytes
+        if isinstance(x, (list, tuple)):
+            return sum(size(y) for y in x)
+        return 0
+    return sum(size(v) for v in vars(value).values())
+
+
 def _cached(cache, key, build):
     if key in cache:
         cache.move_to_end(key)
-        return cache[key]
-    value = cache[key] = build()
-    if len(cache) > CACHE_SIZE:
+        return cache[key][0]
+    value = build()
+    cache[key] = (value, _nbytes(value))
+    while len(cache) > 1 and sum(n for _, n in cache.values()) > CACHE_BYTES:
         cache.popitem(last=False)
     return value
 
