@@ -482,9 +482,12 @@ def test_area_lit_interior_draws_more_edge_samples_and_stays_unbiased():
     assert min(chosen) > E.EDGE_SPP_RATIO
     spread = [np.sqrt(x.var(0, ddof=1).sum((0, 1))) for x in (adapt, pilot)]
     print(f"\nedge budget {sorted(set(chosen))} x spp; spread adaptive / pilot: {spread[0] / spread[1]}")
+    # measured 0.29 / 0.32 (the budget is 16x the pilot's: the edge term's spread at most 1/4 of its own);
+    # 0.6 leaves the 8-seed spreads' own uncertainty (about +-25% each) room
     assert np.all(spread[0] < 0.6 * spread[1])
     d = adapt.mean(0).sum((0, 1)) - pilot.mean(0).sum((0, 1))
     se = np.sqrt(adapt.sum((1, 2)).var(0, ddof=1) / 8 + pilot.sum((1, 2)).var(0, ddof=1) / 8)
+    # 8 seeds a side: the z is t-like with ~7-14 degrees of freedom, P(|t_7| > 3.5) = 1%
     assert np.all(np.abs(d) <= 3.5 * se), (d, se)
 
 

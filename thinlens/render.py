@@ -476,7 +476,8 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
                                  for c in range(3)], axis=-1).reshape(H, W, 3) / np.float32(n_spp)
             out = pixel_mean(radiance)
             jac = np.stack([pixel_mean(g) for g in grads], axis=-1)
-            interior_var = _pixel_variance(grads, jac, n_spp, W, H)
+            # the interior term's noise sizes the edge term where its budget is not given
+            interior_var = _pixel_variance(grads, jac, n_spp, W, H) if edges and edge_spp is None else None
             del radiance, grads, sampler  # free the per-sample arrays before the edge term
         else:
             out, grads = forward_tangents(integ, scene, s, (f, a), seed=seed, spp=n_spp)

@@ -517,11 +517,20 @@ def _precision_met(lens, se, precision) -> bool:
     return bool(precision) and all(math.isfinite(e) and e <= precision * abs(v) for e, v in zip(se, lens))
 
 
+#: How the warning of :func:`_precision_warning` begins (:func:`_is_precision_warning`).
+_PRECISION_WARNING = "precision: stderrs"
+
+
 def _precision_warning(lens, se, precision, spp, max_spp=None) -> str:
     """The warning of a converged fit whose stderrs ``se`` miss the goal at the reported ``lens``."""
     budget = "" if max_spp is None else f" (max_spp {max_spp})"
-    return (f"precision: stderrs {100 * se[0] / lens[0]:.2g}% and {100 * se[1] / lens[1]:.2g}% miss the goal of "
+    return (f"{_PRECISION_WARNING} {100 * se[0] / lens[0]:.2g}% and {100 * se[1] / lens[1]:.2g}% miss the goal of "
             f"{100 * precision:.2g}% at {spp} spp{budget}; raise max_spp or lower the goal")
+
+
+def _is_precision_warning(w: str) -> bool:
+    """Whether the warning ``w`` is :func:`_precision_warning`'s."""
+    return w.startswith(_PRECISION_WARNING)
 
 
 def _stage_stats(run) -> list:
