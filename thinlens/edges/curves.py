@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import hashlib
+import threading
 
 import mitsuba as mi
 import numpy as np
@@ -125,15 +126,19 @@ def _nbytes(value) -> int:
     return sum(size(v) for v in vars(value).values())
 
 
+_LOCK = threading.Lock()  # the fit's renderer calls come on JAX's callback threads
+
+
 def _cached(cache, key, build):
-    if key in cache:
-        cache.move_to_end(key)
-        return cache[key][0]
-    value = build()
-    cache[key] = (value, _nbytes(value))
-    while len(cache) > 1 and sum(n for _, n in cache.values()) > CACHE_BYTES:
-        cache.popitem(last=False)
-    return value
+    with _LOCK:
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key][0]
+        value = build()
+        cache[key] = (value, _nbytes(value))
+        while len(cache) > 1 and sum(n for _, n in cache.values()) > CACHE_BYTES:
+            cache.popitem(last=False)
+        return value
 
 
 def _mesh_edges(V: np.ndarray, F: np.ndarray, has_normals: bool) -> _MeshEdges:
