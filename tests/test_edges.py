@@ -342,22 +342,42 @@ def test_smooth_mesh_has_no_crease_term(tmp_path):
     assert not np.any(b_smooth[inside])
 
 
-def test_segments_wholly_in_or_out_of_view_are_decided_from_their_endpoints(example):
-    """_segments_in_view against the dense test it stands in for: a segment called wholly in view has every
-    one of 257 points possibly visible, one called out of view none (random segments in front of,
-    behind and across the near plane, on and off the film, at a wide lens)."""
+def test_segment_ranges_are_the_hull_of_what_may_be_seen(example):
+    """_segment_ranges against the point test it solves: random segments (in front of, behind and across the
+    near plane and the focal plane, on and off the film, at a wide lens), 4097 points each. Every point
+    :meth:`_Camera.possibly_visible` passes lies in its segment's [q0, q1]; the range is that hull to one
+    point's spacing, and the weight its on-screen length to a few parts in a thousand (the points' sum falls
+    short by up to a spacing); a segment with no row has no such point."""
     from thinlens.camera import set_lens
-    from thinlens.edges.table import _Camera, _segments_in_view
+    from thinlens.edges.table import _Camera, _segment_ranges
     s = set_lens(example("spheres", width=48, height=32), focus_dist=3.0, defocus_angle=20.0)
     cam = _Camera(s, 3.0, 20.0)
     rng = np.random.default_rng(0)
     mid = rng.uniform([-6, -4, -1], [6, 4, 12], (4000, 3))
     p0, p1 = mid + rng.normal(size=(2, 4000, 3)) * rng.choice([0.05, 0.5, 3.0], (2, 4000, 1))
-    inside, outside = _segments_in_view(p0, p1, cam)
-    q = np.linspace(0.0, 1.0, 257)
-    vis = cam.possibly_visible((p0[:, None] + q[:, None] * (p1 - p0)[:, None]).reshape(-1, 3)).reshape(4000, -1)
-    assert inside.sum() > 300 and outside.sum() > 300 and (~inside & ~outside).sum() > 300
-    assert np.all(vis[inside]) and not np.any(vis[outside])
+    seen, q0, q1, w = _segment_ranges(p0, p1, cam)
+    q = np.linspace(0.0, 1.0, 4097)
+    x = p0[:, None] + q[:, None] * (p1 - p0)[:, None]
+    vis = cam.possibly_visible(x.reshape(-1, 3)).reshape(4000, -1)
+    row = np.full(4000, -1)
+    row[seen] = np.arange(len(seen))
+    assert not np.any(vis[row < 0])
+    assert 300 < len(seen) < 3700 and np.count_nonzero(vis.all(axis=1)) > 300
+    r = row[seen]
+    lo, hi = np.where(vis[seen], q, 2.0).min(axis=1), np.where(vis[seen], q, -1.0).max(axis=1)
+    found = hi >= lo
+    assert np.count_nonzero(~found) < 0.01 * len(seen)  # pieces shorter than a point's spacing
+    step = q[1]
+    assert np.all(q0[r][found] <= lo[found] + 1e-9) and np.all(q1[r][found] >= hi[found] - 1e-9)
+    assert np.all(q0[r][found] >= lo[found] - step - 1e-6) and np.all(q1[r][found] <= hi[found] + step + 1e-6)
+    p = np.stack(cam.project([x[..., 0], x[..., 1], np.where(x[..., 2] > cam.near, x[..., 2], 1.0)], [0.0, 0.0]),
+                 axis=-1)[seen]
+    both = vis[seen][:, 1:] & vis[seen][:, :-1]
+    dense_w = np.where(both, np.linalg.norm(p[:, 1:] - p[:, :-1], axis=-1), 0.0).sum(axis=1)
+    whole = vis[seen].all(axis=1)
+    assert np.allclose(w[whole], dense_w[whole], rtol=1e-6)
+    assert np.all(w[found] >= dense_w[found] * (1 - 1e-6))
+    assert np.median(w[found & ~whole] / np.maximum(dense_w[found & ~whole], 1e-12)) < 1.01
 
 
 def test_coincident_segments_are_listed_once():

@@ -62,17 +62,17 @@ class _Tables:
             if rows:
                 a[:len(rows)] = np.asarray(rows, dtype=np.float64).reshape(len(rows), width)
             return [_aligned(a[:, j], mi.Float64) for j in range(width)]
-        w = np.array([e[4] for e in elems], dtype=np.float64)
+        w = elems.weight
         cdf = np.concatenate([[0.0], np.cumsum(w)])
         self.total = float(cdf[-1])
         self.size = 1 << int(len(cdf)).bit_length()
-        pad = lambda a, v: np.concatenate([a, np.full(self.size - len(a), v)])  # noqa: E731
+        pad = lambda a, v: np.concatenate([a, np.full(self.size - len(a), v, dtype=a.dtype)])  # noqa: E731
         self.cdf = _aligned(pad(cdf, np.inf), mi.Float64)
         self.w = _aligned(pad(w, 1.0), mi.Float64)
-        self.q0 = _aligned(pad(np.array([e[2] for e in elems]), 0.0), mi.Float64)
-        self.q1 = _aligned(pad(np.array([e[3] for e in elems]), 1.0), mi.Float64)
-        self.kind = _aligned(pad(np.array([e[0] for e in elems], float), 0), mi.UInt32)
-        self.idx = _aligned(pad(np.array([e[1] for e in elems], float), 0), mi.UInt32)
+        self.q0 = _aligned(pad(elems.q0, 0.0), mi.Float64)
+        self.q1 = _aligned(pad(elems.q1, 1.0), mi.Float64)
+        self.kind = _aligned(pad(elems.kind, 0), mi.UInt32)
+        self.idx = _aligned(pad(elems.index, 0), mi.UInt32)
         self.last = len(elems) - 1
         self.spheres = cols([np.concatenate([c, [R]]) for c, R in cv.spheres], 4) if cv.spheres else None
         self.circles = cols([np.concatenate(c) for c in cv.circles], 9) if cv.circles else None

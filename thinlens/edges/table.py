@@ -90,87 +90,99 @@ class _Camera:
         return ok & inside
 
 
-def _element_table(cv: _Curves, cam: _Camera, K=256, chunk=256):
+class _Elements:
+    """The curves the estimator samples: per element its kind (``_SPHERE`` ...), index among the curves of
+    that kind, parameter range [q0, q1] and sampling weight (on-screen length, pixels), as numpy arrays."""
+
+    def __init__(self, kind, index, q0, q1, weight):
+        self.kind, self.index = np.asarray(kind, np.uint32), np.asarray(index, np.uint32)
+        self.q0, self.q1, self.weight = (np.asarray(x, np.float64) for x in (q0, q1, weight))
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+
+def _element_table(cv: _Curves, cam: _Camera, K=256) -> _Elements:
     """Per curve: parameter range (segments clipped to where they can be seen) and sampling weight."""
-    elems = []  # (kind, index, q0, q1, weight)
+    rows = []  # (kind, index, q0, q1, weight) of the closed curves
     qs = (np.arange(K) + 0.5) / K
     for i, (c, R) in enumerate(cv.spheres):
         d = np.linalg.norm(c)
         if d <= R * (1 + 1e-6):
             continue
         x, _ = _rim(list(c), R, [0.0, 0.0, 0.0], qs, _NP)
-        elems.append((_SPHERE, i, 0.0, 1.0, float(_visible_lengths(np.stack(x, axis=1)[None], cam, closed=True)[0])))
+        rows.append((_SPHERE, i, 0.0, 1.0, float(_visible_lengths(np.stack(x, axis=1)[None], cam, closed=True)[0])))
     for i, (c, e1, e2) in enumerate(cv.circles):
         phi = 2 * np.pi * qs[:, None]
         x = c + np.cos(phi) * e1 + np.sin(phi) * e2
-        elems.append((_CIRCLE, i, 0.0, 1.0, float(_visible_lengths(x[None], cam, closed=True)[0])))
+        rows.append((_CIRCLE, i, 0.0, 1.0, float(_visible_lengths(x[None], cam, closed=True)[0])))
     for i, C in enumerate(cv.cylinders):
-        elems.append((_CYL, i, 0.0, 1.0, _cylinder_weight(C, cam, qs)))
-    elems += _segment_elements(np.asarray(cv.segs, dtype=np.float64).reshape(-1, 13), cam, K, chunk)
-    if not elems:
-        return elems
-    w = np.array([e[4] for e in elems])
-    floor = 1e-3 * max(w.sum(), 1e-12) / len(w)
-    return [(k, i, q0, q1, max(wi, floor)) for (k, i, q0, q1, _), wi in zip(elems, w)]
+        rows.append((_CYL, i, 0.0, 1.0, _cylinder_weight(C, cam, qs)))
+    cols = [np.array(c, dtype=np.float64) for c in zip(*rows)] if rows else [np.zeros(0)] * 5
+    segs = np.asarray(cv.segs, dtype=np.float64).reshape(-1, 13)
+    seen, q0, q1, w = _segment_ranges(segs[:, 0:3], segs[:, 3:6], cam)
+    cols = [np.concatenate(x) for x in zip(cols, (np.full(len(seen), _SEG), seen, q0, q1, w))]
+    if len(cols[0]):
+        cols[4] = np.maximum(cols[4], 1e-3 * max(cols[4].sum(), 1e-12) / len(cols[4]))
+    return _Elements(*cols)
 
 
-def _segment_elements(segs, cam: _Camera, K, chunk):
-    """Element rows (kind, index, q0, q1, weight) of the segments that may be seen, in index order.
+def _segment_ranges(p0, p1, cam: _Camera, margin_pix=2.0):
+    """The segments (camera-space endpoints (m, 3)) that may be seen: (their indices, q0, q1, on-screen length).
 
-    Most segments (a mesh's edges) lie wholly on or wholly off the film, and that is decided from their
-    endpoints: the projection from the lens centre maps a segment in front of the camera to a segment,
-    the film rectangle widened by the margin is convex, and the circle of confusion, convex in inverse
-    depth, is largest at an endpoint. A segment wholly in view is seen over [0, 1] at its projected
-    length; one wholly out is not seen. The others, ``chunk`` at a time: the visible part of each on a
-    dense set of points, then its length from ``K`` points.
+    [q0, q1] is the hull of the segment's points that :meth:`_Camera.possibly_visible` passes, solved, not
+    sampled. The segment is cut at the near plane; the cut part projects from the lens centre to a segment
+    P(lam), and along lam the inverse depth w is affine too, so the circle of confusion t |1 - f w| |pix| is
+    affine on each side of the focal plane: on each of those two pieces, "P within the film widened by it
+    and the margin" is four linear inequalities in lam. The weight is the on-screen length of the solved
+    parts (pixels).
     """
-    if len(segs) == 0:
-        return []
-    inside, outside = _segments_in_view(segs[:, 0:3], segs[:, 3:6], cam)
-    rows = [(int(i), 0.0, 1.0, float(w)) for i, w in zip(np.flatnonzero(inside), _projected_lengths(segs[inside], cam))]
-    dense = np.linspace(0.0, 1.0, 2049)
-    lin = np.linspace(0.0, 1.0, K)
-    rest = np.flatnonzero(~inside & ~outside)
-    for s0 in range(0, len(rest), chunk):
-        idx = rest[s0:s0 + chunk]
-        p0, p1 = segs[idx, 0:3, None], segs[idx, 3:6, None]  # (m, 3, 1)
-        x = np.swapaxes(p0 + dense * (p1 - p0), 1, 2)  # (m, dense, 3)
-        vis = cam.possibly_visible(x.reshape(-1, 3)).reshape(len(x), -1)
-        seen = np.flatnonzero(vis.any(axis=1))
-        if len(seen) == 0:
-            continue
-        first = np.argmax(vis[seen], axis=1)
-        last = len(dense) - 1 - np.argmax(vis[seen, ::-1], axis=1)
-        q0, q1 = dense[np.maximum(first - 1, 0)], dense[np.minimum(last + 1, len(dense) - 1)]
-        tau = q0[:, None] + (q1 - q0)[:, None] * lin  # (m', K)
-        xq = np.swapaxes(p0[seen] + tau[:, None, :] * (p1[seen] - p0[seen]), 1, 2)
-        rows += [(int(idx[i]), float(a), float(b), float(w))
-                 for i, a, b, w in zip(seen, q0, q1, _visible_lengths(xq, cam, closed=False))]
-    return [(_SEG, i, a, b, w) for i, a, b, w in sorted(rows)]
-
-
-def _segments_in_view(p0, p1, cam: _Camera, margin_pix=2.0):
-    """Per segment (camera-space endpoints (m, 3)): (every point possibly visible, none is), as
-    :meth:`_Camera.possibly_visible` would find on its points; a segment neither goes to the dense test."""
-    m = margin_pix + cam.reach
     z0, z1 = p0[:, 2], p1[:, 2]
-    front = (z0 > cam.near) & (z1 > cam.near)
-    P0, P1 = (np.stack(cam.project([p[:, 0], p[:, 1], np.where(front, p[:, 2], 1.0)], [0.0, 0.0]), axis=1)
-              for p in (p0, p1))
+    near = cam.near
+    dz = z1 - z0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        qc = np.clip((near - z0) / dz, 0.0, 1.0)
+    qa = np.where(z0 > near, 0.0, np.where(z1 > near, qc, 1.0))  # the part in front of the near plane
+    qb = np.where(z1 > near, 1.0, np.where(z0 > near, qc, 0.0))
+    front = qb > qa
+    a = p0 + qa[:, None] * (p1 - p0)
+    b = p0 + qb[:, None] * (p1 - p0)
+    za, zb = (np.where(front, np.maximum(x[:, 2], near), 1.0) for x in (a, b))
+    Pa, Pb = (np.stack(cam.project([x[:, 0], x[:, 1], z], [0.0, 0.0]), axis=1) for x, z in ((a, za), (b, zb)))
+    wa, wb = 1.0 / za, 1.0 / zb
+    d = Pb - Pa
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam_f = np.clip((1.0 / cam.f - wa) / (wb - wa), 0.0, 1.0)  # where the cut part crosses the focal plane
+    lam_f = np.where(np.isfinite(lam_f), lam_f, 0.0)
+    pix = np.abs(np.array(cam.pix))
     size = np.array([cam.W, cam.H], dtype=np.float64)
-    inside = front & np.all((P0 > -m) & (P0 < size + m) & (P1 > -m) & (P1 < size + m), axis=1)
-    with np.errstate(divide="ignore"):
-        blur = cam.t * np.maximum(*(np.abs(1 - cam.f / np.where(front, z, 1.0)) for z in (z0, z1)))
-    coc = blur[:, None] * np.abs(np.array(cam.pix)) + m
-    lo, hi = np.minimum(P0, P1), np.maximum(P0, P1)
-    off = front & np.any((hi <= -coc) | (lo >= size + coc), axis=1)
-    return inside, off | ((z0 <= cam.near) & (z1 <= cam.near))
-
-
-def _projected_lengths(segs, cam: _Camera) -> np.ndarray:
-    """On-screen length (pixels, from the lens centre) of segments in front of the camera."""
-    P0, P1 = (np.stack(cam.project([segs[:, k], segs[:, k + 1], segs[:, k + 2]], [0.0, 0.0]), axis=1) for k in (0, 3))
-    return np.linalg.norm(P1 - P0, axis=1)
+    m = margin_pix + cam.reach
+    lo = np.full(len(p0), np.inf)
+    hi = np.full(len(p0), -np.inf)
+    length = np.zeros(len(p0))
+    for s0, s1 in ((np.zeros(len(p0)), lam_f), (lam_f, np.ones(len(p0)))):
+        sign = np.sign(1.0 - cam.f * (wa + 0.5 * (s0 + s1) * (wb - wa)))
+        # coc(lam) = c0 + c1 lam on this piece, per axis
+        c0 = (cam.t * sign * (1.0 - cam.f * wa))[:, None] * pix + m
+        c1 = (-cam.t * sign * cam.f * (wb - wa))[:, None] * pix
+        l0, l1 = s0.copy(), s1.copy()
+        for alpha, beta in ((Pa + c0, d + c1), (size - Pa + c0, c1 - d)):  # alpha + beta lam > 0, both axes
+            with np.errstate(divide="ignore", invalid="ignore"):
+                root = -alpha / beta
+            l0 = np.maximum(l0, np.where(beta > 0, root, np.where((beta == 0) & (alpha <= 0), np.inf, -np.inf)).max(1))
+            l1 = np.minimum(l1, np.where(beta < 0, root, np.where((beta == 0) & (alpha <= 0), -np.inf, np.inf)).min(1))
+        ok = front & (l1 > l0) & (s1 > s0)
+        lo = np.where(ok, np.minimum(lo, l0), lo)
+        hi = np.where(ok, np.maximum(hi, l1), hi)
+        length += np.where(ok, (l1 - l0) * np.linalg.norm(d, axis=1), 0.0)
+    seen = np.flatnonzero(hi > lo)
+    lo, hi, za, zb, span = lo[seen], hi[seen], za[seen], zb[seen], (qb - qa)[seen]
+    # lam (on screen) -> the parameter along the cut part (z is affine in it)
+    mu0, mu1 = (lam * za / ((1 - lam) * zb + lam * za) for lam in (lo, hi))
+    pad = 1e-7  # rounding: the range errs on the wide side
+    q0 = np.clip(qa[seen] + mu0 * span - pad, 0.0, 1.0)
+    q1 = np.clip(qa[seen] + mu1 * span + pad, 0.0, 1.0)
+    return seen, q0, q1, length[seen]
 
 
 def _cylinder_weight(C, cam, qs) -> float:
