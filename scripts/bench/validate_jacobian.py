@@ -3,6 +3,8 @@
     .venv/bin/python scripts/bench/validate_jacobian.py --out DIR                 # every scene (~40 min, 2 cores)
     .venv/bin/python scripts/bench/validate_jacobian.py --scenes shadow,interior  # some
     .venv/bin/python scripts/bench/validate_jacobian.py --method ad               # the AD + edge-term estimator
+    .venv/bin/python scripts/bench/validate_jacobian.py --method flow,ad --scenes interior --spps 1024 \
+        --fd-seeds 16 --seeds 6                                                    # both against one reference
     .venv/bin/python scripts/bench/validate_jacobian.py --method ad --scenes interior --spps 1024 --fd-seeds 8 \
         --seeds 6 --edge-budget pilot                                              # its edge term at the fit's share
 
@@ -70,7 +72,8 @@ def noise(js, ref):
     return out
 
 
-def run(name, a):
+def reference(name, a):
+    """The scene at the validation's size and its CRN central differences of the built-in thinlens, in blocks."""
     _, (f, ang), (w0, h0), what = SCENES[name]
     w = a.width
     h = max(BLOCK, int(round(w * h0 / w0 / BLOCK)) * BLOCK)
@@ -79,13 +82,20 @@ def run(name, a):
     steps = (0.02 * f, 0.04 * ang)
     t0 = time.perf_counter()
     fd = [blocks(V.fd_jacobian(twin, f, ang, spp=a.fd_spp, seed=s, steps=steps)) for s in range(a.fd_seeds)]
-    t_fd = time.perf_counter() - t0
+    print(f"\n== {name} ({what}) {w}x{h}, lens ({f}, {ang}); FD {a.fd_seeds} x {a.fd_spp} spp "
+          f"{time.perf_counter() - t0:.0f} s")
+    return sc, (f, ang), fd
+
+
+def run(name, method, sc, lens, fd, a):
+    """One method's Jacobians at every spp against the reference ``fd``: a row per parameter."""
+    f, ang = lens
     runs, t_j = {}, {}
     spps = a.spps
     for spp in spps:
         t0 = time.perf_counter()
         kw = {} if a.edge_budget == "chosen" else {"edge_spp": edge_spp(spp)}
-        runs[spp] = [tl.jacobian(sc, focus_dist=f, defocus_angle=ang, spp=spp, seed=1000 + 17 * k, method=a.method,
+        runs[spp] = [tl.jacobian(sc, focus_dist=f, defocus_angle=ang, spp=spp, seed=1000 + 17 * k, method=method,
                                  **kw)[1]
                      for k in range(a.seeds)]
         t_j[spp] = (time.perf_counter() - t0) / a.seeds
@@ -105,22 +115,22 @@ def run(name, a):
     nz = {spp: noise(runs[spp], best) for spp in spps}
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(a.out / f"{name}.npz", fd=np.array(fd), **{f"j{spp}": jb[spp] for spp in spps})
+        np.savez_compressed(a.out / f"{name}_{method}.npz", fd=np.array(fd), **{f"j{spp}": jb[spp] for spp in spps})
     rows = []
     for p in range(2):
         pix = [nz[spp][0][p] for spp in spps]
         blk = [nz[spp][1][p] for spp in spps]
         slope = float(np.polyfit(np.log(spps), np.log(pix), 1)[0]) if len(spps) > 1 else math.nan
-        rows.append(dict(scene=name, param=PARAMS[p], blocks=len(ok), agree=int(ok[:, p].sum()),
+        rows.append(dict(scene=name, method=method, param=PARAMS[p], blocks=len(ok), agree=int(ok[:, p].sum()),
                          worst_z=float(np.max(np.abs(z[:, p]))), chi2=float(np.mean(z[:, p] ** 2)),
+                         beyond3=int(np.sum(np.abs(z[:, p]) > 3)),
                          scale=float(scale[p]), scale_se=float(scale_se[p]),
                          **{f"noise_{spp}": x for spp, x in zip(spps, pix)},
                          **{f"block_noise_{spp}": x for spp, x in zip(spps, blk)}, slope=slope))
-    print(f"\n== {name} ({what}) {w}x{h}, lens ({f}, {ang}); FD {a.fd_seeds} x {a.fd_spp} spp {t_fd:.0f} s; "
-          f"jacobian[{a.method}] s/call " + ", ".join(f"{spp}: {t_j[spp]:.1f}" for spp in spps))
+    print(f"  jacobian[{method}] s/call " + ", ".join(f"{spp}: {t_j[spp]:.1f}" for spp in spps))
     for r in rows:
         print(f"  {r['param']:>10}: {r['agree']}/{r['blocks']} blocks within max(5%, 3 sigma), worst |z| "
-              f"{r['worst_z']:.2f}, chi2/block {r['chi2']:.2f}, scale error {100 * r['scale']:+.2f} +- {100 * r['scale_se']:.2f}%; "
+              f"{r['worst_z']:.2f} ({r['beyond3']} beyond 3), chi2/block {r['chi2']:.2f}, scale error {100 * r['scale']:+.2f} +- {100 * r['scale_se']:.2f}%; "
               f"noise/norm (pixels) " + " ".join(f"{r[f'noise_{spp}']:.3f}" for spp in spps)
               + " at " + "/".join(str(spp) for spp in spps) + f" spp, slope {r['slope']:+.2f}; blocks: "
               + " ".join(f"{r[f'block_noise_{spp}']:.4f}" for spp in spps))
@@ -135,13 +145,13 @@ def write(rows, out: Path, a):
         wr.writeheader()
         wr.writerows(rows)
     budget = "" if a.edge_budget == "chosen" else ", edge term at its pilot share"
-    lines = [f"Jacobian method `{a.method}`{budget}, {a.width} px wide; FD {a.fd_seeds} seeds x {a.fd_spp} spp; "
-             f"{a.seeds} seeds per spp.", "",
-             "| scene | param | blocks within max(5%, 3σ) | worst \\|z\\| | χ²/block | scale error | "
+    lines = [f"Jacobian method(s) `{','.join(a.method)}`{budget}, {a.width} px wide; FD {a.fd_seeds} seeds x "
+             f"{a.fd_spp} spp; {a.seeds} seeds per spp.", "",
+             "| scene | method | param | blocks within max(5%, 3σ) | worst \\|z\\| | χ²/block | scale error | "
              f"noise/norm {' · '.join(str(spp) for spp in a.spps)} spp | slope |",
-             "|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['scene']} | {r['param']} | {r['agree']}/{r['blocks']} | {r['worst_z']:.2f} | "
+        lines.append(f"| {r['scene']} | {r['method']} | {r['param']} | {r['agree']}/{r['blocks']} | {r['worst_z']:.2f} | "
                      f"{r['chi2']:.2f} | {100 * r['scale']:+.2f} ± {100 * r['scale_se']:.2f}% | "
                      + " · ".join(f"{r[f'noise_{spp}']:.3f}" for spp in a.spps) + f" | {r['slope']:+.2f} |")
     (out / "validate.md").write_text("\n".join(lines) + "\n")
@@ -150,7 +160,8 @@ def write(rows, out: Path, a):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", default=",".join(SCENES), help="comma-separated, of: " + ", ".join(SCENES))
-    ap.add_argument("--method", default="flow", choices=("flow", "ad"))
+    ap.add_argument("--method", default="flow",
+                    help="flow, ad, or both (flow,ad): each against the same finite differences")
     ap.add_argument("--width", type=int, default=64)
     ap.add_argument("--fd-spp", type=int, default=4096)
     ap.add_argument("--fd-seeds", type=int, default=3)
@@ -161,13 +172,19 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     a.spps = tuple(int(x) for x in a.spps.split(",") if x)
+    a.method = [m for m in a.method.split(",") if m]
+    for m in a.method:
+        if m not in ("flow", "ad"):
+            ap.error(f"--method: expected flow, ad or flow,ad, got {m!r}")
     names = [s for s in a.scenes.split(",") if s]
     for s in names:
         if s not in SCENES:
             ap.error(f"--scenes: unknown scene {s!r}")
     rows = []
     for s in names:
-        rows += run(s, a)
+        sc, lens, fd = reference(s, a)
+        for m in a.method:
+            rows += run(s, m, sc, lens, fd, a)
         if a.out:
             write(rows, a.out, a)
     bad = [r for r in rows if r["agree"] < r["blocks"]]

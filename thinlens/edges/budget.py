@@ -28,7 +28,7 @@ import mitsuba as mi
 import numpy as np
 
 from .curves import EdgeFallbackWarning
-from .estimator import MIN_EDGE_SAMPLES, boundary_jacobian, edge_spp
+from .estimator import boundary_jacobian, edge_samples, edge_spp
 
 #: An edge sample's cost in interior samples (four radiance rays against one path with two tangents):
 #: measured 0.8-4.0 on the Jacobian scenes (docs/edges.md, "Budget"); the budget goes as its inverse root.
@@ -77,7 +77,7 @@ def budgeted_boundary_jacobian(scene, sensor, integrator, spp: int, seed: int, i
     pilot, pilot_var = boundary_jacobian(scene, sensor, spp=pilot_spp, seed=seed, integrator=integrator,
                                          variance=True)
     H, W = interior.shape[:2]
-    pilot_spp = max(pilot_spp, MIN_EDGE_SAMPLES / (W * H))  # the estimator's floor
+    pilot_spp = edge_samples(pilot_spp, W, H) / (W * H)  # what the pilot drew
     n = edge_budget(spp, interior_var, pilot_var, pilot_spp, interior + pilot)
     if n == pilot_spp:
         return pilot

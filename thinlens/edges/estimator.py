@@ -226,6 +226,11 @@ def edge_spp(spp: int) -> float:
     return EDGE_SPP_RATIO * spp
 
 
+def edge_samples(spp: float, W: int, H: int) -> int:
+    """The edge samples :func:`boundary_jacobian` draws in all for ``spp`` a pixel on a W x H film."""
+    return max(MIN_EDGE_SAMPLES, int(math.ceil(spp * W * H)))
+
+
 def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, spp=DEFAULT_EDGE_SPP,
                       seed=0, integrator=None, max_batch=1 << 20, variance=False):
     """Boundary term of ∂image/∂(focus_dist, defocus_angle): numpy (H, W, C, 2), float32.
@@ -280,7 +285,7 @@ def boundary_jacobian(scene, sensor=None, focus_dist=None, defocus_angle=None, s
         return result()
     tabs = _Tables(cv, elems)
     camo = cam.opaque()
-    n_total = max(MIN_EDGE_SAMPLES, int(math.ceil(spp * cam.W * cam.H)))
+    n_total = edge_samples(spp, cam.W, cam.H)
     eps = EPS_PIX
     with dr.suspend_grad():
         acc = [[dr.zeros(mi.Float64, cam.H * cam.W) for _ in range(2)] for _ in range(C)]
