@@ -4,13 +4,13 @@
 For each scene of ``thinlens.benchmarks.JACOBIAN_SCENES`` (64 px wide, its lens) and
 each method, ``--seeds`` Jacobians at ``--spp`` and one reference at 16 x ``--spp`` (the
 method's own mean). Per parameter it prints the noise over the reference's norm (pixels,
-channel sums; the reference's own noise adds 1/16 of a run's variance to its square), and how the variance is spread:
-the share of the signal (mean squared) in the top 10% of pixels, the share of the
-variance in those pixels, and the share of the variance in pixels whose mean squared is
-under 1% of the largest (flat shading, sky, texture far from focus). Noise there is not
-an edge's straddle under the derivative's support: it is the paths' own noise (the rim
-twin's or the border pair's path decorrelating from the sample's, a soft shadow's
-visibility) or a fine texture's, whose derivative averages out over the pixel.
+channel sums; the reference's own noise adds 1/16 of a run's variance to its square), and how
+signal (the reference squared) and variance are shared among the pixels ranked by signal:
+the top 10%, and the bottom half (whose signal is ~0: flat shading, sky, texture far from
+focus). Variance in the bottom half is not an edge's straddle under the derivative's
+support: it is the paths' own noise (the rim twin's or the border pair's path
+decorrelating from the sample's, a soft shadow's visibility) or a fine texture's, whose
+derivative averages out over the pixel.
 
     python scripts/experiments/jacobian_noise.py [--scenes spheres,garden] [--spp 256] [--seeds 8]
 """
@@ -22,14 +22,15 @@ os.environ.setdefault("THINLENS_SKIP_PROBE", "1")
 
 
 def location(js, ref):
-    """(noise/norm, signal share in the top 10%, variance share there, variance share where mean^2 < 1% max)."""
+    """(noise/norm, signal share of the top 10% of pixels, variance share there, signal share of the bottom
+    half, variance share there); pixels ranked by the reference's mean squared."""
     import numpy as np
     v = js.var(axis=0, ddof=1).ravel()
     m2 = (ref ** 2).ravel()
-    top = np.argsort(m2)[::-1][: max(1, len(m2) // 10)]
-    low = m2 < 0.01 * m2.max()
+    order = np.argsort(m2)[::-1]
+    top, bottom = order[: max(1, len(m2) // 10)], order[len(m2) // 2:]
     return (float(np.sqrt(v.sum() / m2.sum())), float(m2[top].sum() / m2.sum()), float(v[top].sum() / v.sum()),
-            float(v[low].sum() / v.sum()))
+            float(m2[bottom].sum() / m2.sum()), float(v[bottom].sum() / v.sum()))
 
 
 def main(argv=None):
@@ -45,7 +46,7 @@ def main(argv=None):
     import thinlens as tl
     from thinlens.benchmarks import jacobian_scene
     warnings.simplefilter("ignore")  # the edge term's untraced-shape warning: the scenes are known
-    print("scene        method param  noise/norm  signal in top 10%  variance there  variance where signal ~0")
+    print("scene        method param  noise/norm | top 10% of pixels: signal, variance | bottom half: signal, variance")
     for name in args.scenes.split(","):
         _, (f, a), (w0, h0), _ = JACOBIAN_SCENES[name]
         w = 64
@@ -59,8 +60,8 @@ def main(argv=None):
             ref = jac(16 * args.spp, 5)
             for p, pname in enumerate(("f", "angle")):
                 r = location(js[..., p], ref[..., p])
-                print(f"{name:12s} {method:6s} {pname:5s}  {r[0]:10.3f}  {r[1]:17.2f}  {r[2]:14.2f}  {r[3]:24.2f}",
-                      flush=True)
+                print(f"{name:12s} {method:6s} {pname:5s}  {r[0]:10.3f} | {r[1]:25.2f}, {r[2]:8.2f} | "
+                      f"{r[3]:20.3f}, {r[4]:8.2f}", flush=True)
 
 
 if __name__ == "__main__":
