@@ -366,7 +366,8 @@ def test_segment_ranges_are_the_hull_of_what_may_be_seen(example):
     r = row[seen]
     lo, hi = np.where(vis[seen], q, 2.0).min(axis=1), np.where(vis[seen], q, -1.0).max(axis=1)
     found = hi >= lo
-    assert np.count_nonzero(~found) < 0.01 * len(seen)  # pieces shorter than a point's spacing
+    # pieces shorter than a point's spacing: none of 1634 rows here; the points can miss a few
+    assert np.count_nonzero(~found) < 0.01 * len(seen)
     step = q[1]
     assert np.all(q0[r][found] <= lo[found] + 1e-9) and np.all(q1[r][found] >= hi[found] - 1e-9)
     assert np.all(q0[r][found] >= lo[found] - step - 1e-6) and np.all(q1[r][found] <= hi[found] + step + 1e-6)
@@ -377,7 +378,8 @@ def test_segment_ranges_are_the_hull_of_what_may_be_seen(example):
     whole = vis[seen].all(axis=1)
     assert np.allclose(w[whole], dense_w[whole], rtol=1e-6)
     assert np.all(w[found] >= dense_w[found] * (1 - 1e-6))
-    assert np.median(w[found & ~whole] / np.maximum(dense_w[found & ~whole], 1e-12)) < 1.01
+    # measured: median 1.0003, 90th percentile 1.0019 (the points' sum stops up to a spacing short at each end)
+    assert np.median(w[found & ~whole] / np.maximum(dense_w[found & ~whole], 1e-12)) < 1.003
 
 
 def test_coincident_segments_are_listed_once():
@@ -554,5 +556,6 @@ def test_curve_caches_hold_at_most_their_byte_budget(monkeypatch):
     for V, F in meshes:
         got = CV._mesh_edges(V, F, False)
         assert np.array_equal(got.all, CV._MeshEdges(V, F, False).all)
-    assert 1 <= len(CV._MESHES) <= 3 and sum(n for _, n in CV._MESHES.values()) <= 3 * one
+    total = sum(n for _, n in CV._MESHES.values())
+    assert 1 <= len(CV._MESHES) <= 3 and (total <= CV.CACHE_BYTES or len(CV._MESHES) == 1)
     assert CV._mesh_edges(*meshes[-1], False) is next(reversed(CV._MESHES.values()))[0]

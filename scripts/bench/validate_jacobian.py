@@ -100,7 +100,8 @@ def run(name, method, sc, lens, fd, a):
                      for k in range(a.seeds)]
         t_j[spp] = (time.perf_counter() - t0) / a.seeds
     fd_m, fd_se = mean_se(fd)
-    # the Jacobian's blocks: every run, weighted by its spp; its standard error from the 4096-spp seeds'
+    # the Jacobian's blocks: every run, weighted by its spp; its standard error from the seeds' variance at
+    # each spp, pooled per unit spp
     jb = {spp: np.array([blocks(j) for j in runs[spp]]) for spp in spps}
     wsum = sum(spp * len(jb[spp]) for spp in spps)
     j_m = sum(spp * jb[spp].sum(0) for spp in spps) / wsum

@@ -12,6 +12,9 @@ from ..sensor import _matrix
 from .curves import _Curves
 
 _DEG = math.pi / 180.0
+#: How far outside the film (pixels, beyond the circle of confusion and the pixel filter's reach) a curve
+#: point still counts as possibly seen.
+MARGIN_PIX = 2.0
 
 
 # Geometry shared by the sampling-weight table (numpy, float64) and the estimator (Dr.Jit,
@@ -78,7 +81,7 @@ class _Camera:
         q = [self.f * ((p[i] / (self.W, self.H)[i] - self.b[i]) / self.A[i]) for i in (0, 1)] + [self.f]
         return [q[i] - o[i] for i in range(3)]
 
-    def possibly_visible(self, x, margin_pix=2.0):
+    def possibly_visible(self, x, margin_pix=MARGIN_PIX):
         """numpy (n, 3) points that some lens point may see on the film (z > near, within CoC + margin + filter)."""
         margin_pix = margin_pix + self.reach
         z = x[:, 2]
@@ -127,7 +130,7 @@ def _element_table(cv: _Curves, cam: _Camera, K=256) -> _Elements:
     return _Elements(*cols)
 
 
-def _segment_ranges(p0, p1, cam: _Camera, margin_pix=2.0):
+def _segment_ranges(p0, p1, cam: _Camera, margin_pix=MARGIN_PIX):
     """The segments (camera-space endpoints (m, 3)) that may be seen: (their indices, q0, q1, on-screen length).
 
     [q0, q1] is the hull of the segment's points that :meth:`_Camera.possibly_visible` passes, solved, not
@@ -205,7 +208,7 @@ def _visible_lengths(x, cam, closed):
     """On-screen length (pixels, seen from the lens centre) of the possibly visible parts of m polylines x (m, K, 3)."""
     m, K = x.shape[:2]
     flat = x.reshape(-1, 3)
-    vis = cam.possibly_visible(flat, margin_pix=2.0).reshape(m, K)
+    vis = cam.possibly_visible(flat).reshape(m, K)
     zsafe = np.where((flat[:, 2] > cam.near)[:, None], flat, np.array([0.0, 0.0, 1.0]))
     p = np.stack(cam.project([zsafe[:, 0], zsafe[:, 1], zsafe[:, 2]], [0.0, 0.0]), axis=1).reshape(m, K, 2)
     if closed:
