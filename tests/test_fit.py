@@ -131,7 +131,8 @@ def test_result_fields_and_history(small, tmp_path):
     assert list(d) == ["focus_dist", "defocus_angle", "focus_dist_stderr", "defocus_angle_stderr", "status",
                        "message", "warnings", "covariance", "gains", "blur_z", "corner_z", "loss", "precision",
                        "precision_met", "spp", "target_filter", "target_blur", "target_blur_stderr",
-                       "filter_shape_z", "weights", "weights_gap_z", "stages", "history", "renders", "wall_time_s"]
+                       "filter_shape_z", "jacobian", "jacobian_trials", "weights", "weights_gap_z", "stages", "history",
+                       "renders", "wall_time_s"]
     assert d["weights"] in ("noise", "flat") and (d["weights_gap_z"] is None or d["weights_gap_z"] >= 0)
     assert d["status"] in ("converged", "undetermined", "failed") and (d["status"] == "converged") == r.converged
     assert np.allclose(np.sqrt(np.diag(d["covariance"])), [r.focus_dist_stderr, r.defocus_angle_stderr])

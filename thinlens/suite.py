@@ -296,6 +296,7 @@ CASES = (
     Case("wide70", wide, (2.3, 2.2), note="fov 70", target_spp=16384, max_spp=4096),
     Case("garden_macro", garden, (0.93, 9.0), note="macro: focus 0.93, 9 deg", target_spp=8192,
          max_spp=8192),
+    Case("shadow_point", shadow, (3.5, 2.5), note="hard shadows of a point light carry the blur"),
     Case("pinhole", shapes, (3.3, 0.004), expect="undetermined", note="blur < 0.1 px: angle ~0, focus free"),
     Case("single_plane", plane, (2.9, 2.6), expect="undetermined", note="one depth"),
     Case("cycles_bh", cycles, (5.2, 2.2034122304127495), note="Blender Cycles, Blackman-Harris 1.5 px (given)",

@@ -62,12 +62,13 @@ def main(argv=None):
                    focus_err=f"{100 * rel[0]:+.2f}%", angle_err=f"{100 * rel[1]:+.2f}%",
                    focus_se=f"{100 * r.focus_dist_stderr / r.focus_dist:.2f}%",
                    angle_se=f"{100 * r.defocus_angle_stderr / r.defocus_angle:.2f}%",
-                   focus_z=f"{z[0]:+.1f}", angle_z=f"{z[1]:+.1f}", status=r.status, weights=r.weights, spp=r.spp,
+                   focus_z=f"{z[0]:+.1f}", angle_z=f"{z[1]:+.1f}", status=r.status, weights=r.weights,
+                   jacobian=r.jacobian, spp=r.spp,
                    RE=f"{sec / re_s:.1f}", seconds=f"{sec:.1f}", verdict=suite.verdict(c, r, goal))
         rows.append(row)
         print(" ".join(f"{k}={v}" for k, v in row.items()), flush=True)
     keys = ["case", "note", "truth", "blur_px", "goal", "focus_err", "angle_err", "focus_se", "angle_se", "focus_z",
-            "angle_z", "status", "weights", "spp", "RE", "seconds", "verdict"]
+            "angle_z", "status", "weights", "jacobian", "spp", "RE", "seconds", "verdict"]
     with open(out / "suite.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, keys, extrasaction="ignore")
         w.writeheader()

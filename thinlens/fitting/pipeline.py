@@ -11,8 +11,8 @@ from tqdm import tqdm
 from .. import bridge
 from ..camera import get_lens, set_lens, with_target_filter
 from ..filters import parse
-from ..render import METHODS
 from .checks import _Problem
+from .choice import AUTO, JACOBIANS, candidates
 from .config import FitConfig
 from .coords import Coords
 from .diagnostics import _identifiability
@@ -26,7 +26,7 @@ from .target_blur import ESTIMATE, estimate_target_filter
 
 
 def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, solver="levenberg-marquardt", mask=None,
-        seed=0, progress=True, exposure="fit", target_filter=None, edges=True, jacobian="ad", unbiased=True,
+        seed=0, progress=True, exposure="fit", target_filter=None, edges=True, jacobian=AUTO, unbiased=True,
         max_steps=40, rtol=1e-4, atol=1e-7, config: FitConfig | None = None) -> FitResult:
     """Recover (focus_dist, defocus_angle) of the scene's camera from ``target``.
 
@@ -43,7 +43,9 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     least-squares solvers run the unbiased Newton refinement (with
     Levenberg-Marquardt as its fallback), BFGS and Nelder-Mead minimise the
     noise-corrected loss; ``mask``: optional (H, W) boolean of pixels to use;
-    ``seed``: base Monte Carlo seed (runs are deterministic given it);
+    ``seed``: base Monte Carlo seed (runs are deterministic given it, but for ``jacobian="auto"``'s
+    choice, which reads the clock: where the two methods' times to the goal are within its noise, pass
+    the method ``FitResult.jacobian`` names for bit-identical reruns);
     ``exposure``: "fit" (default: one gain per colour channel between render
     and target, profiled out) or "fixed"; ``target_filter``: the target's
     pixel filter where known (a :mod:`thinlens.filters` spec, e.g.
@@ -52,7 +54,10 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     beside the lens (:mod:`thinlens.fitting.target_blur`; a few fits' cost);
     ``edges``, ``jacobian``: passed to :func:`thinlens.jacobian` (its ``edges`` and ``method``): the
     fit's Jacobians weight its estimating equation, which is unbiased for any of them, so the choice
-    trades precision per sample and cost (docs/fit.md, "The Jacobian"): ``"ad"`` (default), or
+    trades precision per sample and cost (docs/fit.md, "Which Jacobian"): ``"auto"`` (default: ``"ad"``
+    up to the final stage's first round; where that round misses the precision goal, the later rounds
+    with whichever of ``"ad"`` and ``"flow"`` a pair of each at its root finds the sooner to a given
+    stderr, :mod:`thinlens.fitting.choice`), ``"ad"``, or
     ``"flow"``, whose derivative holds on every scene (hard shadows, any shape);
     ``unbiased=False``: plain L2 everywhere, for comparison only; ``config``:
     a :class:`FitConfig`.
@@ -64,6 +69,8 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     :class:`thinlens.render.RenderError` (one line naming the call and lens)
     when the renderer fails.
     """
+    if jacobian not in JACOBIANS:
+        raise ValueError(f"jacobian: expected one of {', '.join(JACOBIANS)}, got {jacobian!r}")
     config = config or FitConfig()
     if precision is not None:
         config = dataclasses.replace(config, precision=precision)
@@ -82,8 +89,6 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
          unbiased, max_steps, rtol, atol, blur=False):
     """:func:`fit` on a scene that renders the target's filter; returns the result and, with ``blur``, the
     final pair's :class:`BlurStep` (None without one)."""
-    if jacobian not in METHODS:
-        raise ValueError(f"jacobian: expected one of {', '.join(METHODS)}, got {jacobian!r}")
     p = _Problem.make(scene, target, init=init, spp=spp, max_spp=max_spp, solver=solver, mask=mask, exposure=exposure,
                       config=config)
     f0, a0 = get_lens(p.scene)
@@ -98,11 +103,14 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         coords = Coords(z_ref=math.sqrt(z_lo * z_hi))
         full = Level(p.scene, p.target, p.weight, 1, p.fit_gain)
         warm = warm_up(full, coords, rtol, atol) if solver in ("levenberg-marquardt", "gauss-newton") and unbiased else None
-        renderer = bridge.Renderer(p.scene, integrator=integrator, edges=edges, method=jacobian)
+        methods = (candidates(p.scene, integrator) if edges else ("ad",)) or ("ad",)
+        method = methods[0] if jacobian == AUTO else jacobian
+        renderer = bridge.Renderer(p.scene, integrator=integrator, edges=edges, method=method)
         starts = _starts(p, full, coords, (z_lo, z_hi), renderer, seed, run)
         if warm is not None:
             warm.join()
-        stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, method=jacobian, seed=seed,
+        stages = _Stages(run=run, coords=coords, integrator=integrator, edges=edges, method=method,
+                         methods=methods if jacobian == AUTO else (), seed=seed,
                          solver=solver, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol, config=config, blur=blur,
                          scale=_scale(full, starts[0], coords, max(2, p.spp // 16), seed, run, renderer))
         z, mc_var = _refine_starts(full, starts, stages, p, seed, run, coords, renderer, depths)
@@ -112,6 +120,8 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
             ok_blur = _max_blur_px(p.scene, lens, depths) >= 0.5
             return _corner_gap(level, lens, p, spp, seed, run, renderer) if ok_blur else math.nan
         z, ok, msg, spp_used, corner_z, full = _final(full, z, stages, p, run, corner, first_spp(p, stages, mc_var))
+        if stages.method != method:  # the precision rounds' Jacobian (:mod:`.choice`)
+            renderer = bridge.Renderer(p.scene, integrator=integrator, edges=edges, method=stages.method)
         lens = coords.to_lens_np(z)
         if not all(math.isfinite(x) for x in lens):
             raise FloatingPointError("fit: the solver produced a non-finite estimate")
@@ -144,6 +154,7 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
                        corner_z=None if math.isnan(corner) else float(corner),
                        loss=None if final_pair is None else float(final_pair[0]),
                        precision=config.precision, precision_met=precision_met, spp=int(spp_used),
+                       jacobian=stages.method, jacobian_trials=[t.to_dict() for t in stages.trials],
                        stages=_stage_stats(run), history=run.history, renders=run.renders,
                        wall_time_s=time.perf_counter() - run.t0)
     return result, unc["blur_step"]

@@ -40,6 +40,11 @@ class FitResult:
     negative lobes), and the stages and history of every fit it took, each
     entry with its ``fit`` index and filter.
 
+    ``jacobian``: the lens Jacobian of the final stage (``ad`` or ``flow``);
+    ``jacobian_trials``: with ``fit(jacobian="auto")``, each candidate's pair
+    at the refined lens that chose it (:class:`thinlens.fitting.choice.JacobianTrial`:
+    method, spp, seconds, rel_var, cost).
+
     ``weights``: how the final stage weighed the pixels, ``"noise"`` (by
     1/sigma, ``FitConfig.noise_weights``: :mod:`thinlens.fitting.weights`)
     or ``"flat"`` (alike: the goal met in the first round, the weights not
@@ -77,6 +82,8 @@ class FitResult:
     target_blur: float | None = None
     target_blur_stderr: float | None = None
     filter_shape_z: float | None = None
+    jacobian: str = "ad"
+    jacobian_trials: list = field(default_factory=list)
     weights: str = "flat"
     weights_gap_z: float | None = None
     stages: list = field(default_factory=list)

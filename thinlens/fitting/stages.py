@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import jax.numpy as jnp
 import numpy as np
@@ -10,6 +10,7 @@ import numpy as np
 from ..bridge import NullRenderer, Renderer
 from ..camera import film_size, sensor_of
 from .checks import _Problem
+from .choice import choose
 from .config import FitConfig
 from .coords import Coords
 from .diagnostics import _blur_warning
@@ -83,6 +84,8 @@ class _Stages:
     scale: float
     config: FitConfig = None
     blur: bool = False  # the target's blur a third parameter of the covariance (target_filter="estimate")
+    methods: tuple = ()  # fit(jacobian="auto"): the Jacobians the precision rounds choose from (.choice)
+    trials: list = field(default_factory=list)  # and the trials that chose ``method``
 
     @property
     def least_squares(self) -> bool:
@@ -335,6 +338,11 @@ def _final(full, z, stages, p: _Problem, run, corner, spp):
             nxt = min(p.max_spp, 4 * spp)
         elif rnd == 0 and auto:
             full = _auto_weighted(full, p, run)
+        if rnd == 0 and len(stages.methods) > 1:
+            stages.method, stages.trials = choose(full, stages.coords.to_lens_np(z), stages.methods,
+                                                  integrator=stages.integrator, edges=stages.edges, seed=stages.seed,
+                                                  spp=spp, run=run, goal=(0.9 * (cfg.precision or 0.0)) ** 2,
+                                                  max_factor=p.max_spp / spp)
         spp = nxt
 
 

@@ -1,0 +1,83 @@
+"""fit(jacobian="auto"): the trial that picks the precision rounds' Jacobian (thinlens.fitting.choice)."""
+import math
+
+import numpy as np
+import pytest
+
+import thinlens as tl
+from thinlens import suite
+from thinlens.fitting.choice import JacobianTrial, best, first_order
+
+
+def test_first_order_is_unbiased_and_at_the_gauss_markov_bound_for_the_model_derivative():
+    """With J = D and white noise of variance s, first_order is s (D^T D)^-1 (the bound); a J that misses part
+    of D (its second parameter's signal on half the pixels, as AD misses a shadow's) is above it; from noisy
+    pairs (each product of independent halves) the mean is the noise-free value within its Monte Carlo error."""
+    rng = np.random.default_rng(0)
+    D = rng.normal(size=(16, 12, 3, 2))
+    s = np.full((16, 12, 3), 0.04)
+    bound = 0.04 * np.linalg.inv(np.einsum("hwck,hwcl->kl", D, D))
+    assert np.allclose(first_order((D, D), (D, D), s), bound)
+    J = D.copy()
+    J[:8, ..., 1] = 0.0
+    missed = first_order((J, J), (D, D), s)
+    assert np.all(np.linalg.eigvalsh(missed - bound) > -1e-12) and missed[1, 1] > 1.5 * bound[1, 1]
+    draws = []
+    for _ in range(400):
+        Ja, Jb, Da, Db = (x + rng.normal(scale=0.5, size=x.shape) for x in (J, J, D, D))
+        draws.append(first_order((Ja, Jb), (Da, Db), s)[1, 1])
+    # the ratio estimate A^-1 B A^-T is unbiased to first order; its spread over 400 draws is ~1%
+    assert abs(np.mean(draws) / missed[1, 1] - 1) < 4 * np.std(draws) / math.sqrt(len(draws)) / missed[1, 1] + 0.01
+
+
+def _trial(method, seconds, own, first, second):
+    return JacobianTrial(method, 64, seconds, (own, own), (first, first), (second, second))
+
+
+def test_the_sooner_to_the_goal_is_picked_and_a_goal_out_of_reach_goes_to_the_nearest():
+    goal = 1e-5
+    quiet = _trial("ad", 1.0, 0.0, 4e-5, 0.0)       # 4x its spp to the goal
+    noisy = _trial("flow", 1.5, 0.0, 1e-6, 1.6e-4)  # 1/spp^2: 4x too (sqrt(1.6e-4 / 1e-5) ~ 4.1)
+    assert quiet.spp_factor(goal) == pytest.approx(4.0)
+    assert noisy.spp_factor(goal) == pytest.approx(4.1, abs=0.1)
+    assert best([quiet, noisy], goal, 16) == 0                       # equal spp, quiet is cheaper a sample
+    assert best([noisy, _trial("ad", 1.0, 0.0, 4e-4, 0.0)], goal, 16) == 0  # 40x: beyond the budget
+    lossy = _trial("ad", 1.0, 2e-5, 1e-5, 0.0)                         # its target part alone misses the goal
+    assert lossy.spp_factor(goal) == math.inf
+    assert best([lossy, noisy], goal, 16) == 1
+    far = _trial("flow", 1.0, 3e-5, 1e-5, 0.0)
+    assert best([lossy, far], goal, 16) == 0                           # neither reaches it: the nearer
+    assert best([_trial("ad", 1.0, 0.0, math.inf, 0.0), _trial("flow", 1.0, 0.0, math.inf, 0.0)], goal, 16) == 0
+    assert quiet.spp_factor(1.0) == 1.0                                # met already: at least 1
+
+
+def test_a_fit_that_meets_its_goal_at_once_measures_nothing_and_a_method_given_is_kept():
+    scene = tl.load_scene(tl.scenes.example_path("tilted_plane"), width=32, height=24, spp=8)
+    tl.set_lens(scene, focus_dist=4.0, defocus_angle=3.0)
+    target = tl.render(scene, focus_dist=4.0, defocus_angle=3.0, spp=256, seed=5)
+    r = tl.fit(scene, target, init=(4.2, 2.8), spp=8, precision=0, progress=False, max_steps=5)
+    assert r.jacobian == "ad" and r.jacobian_trials == []
+    r = tl.fit(scene, target, init=(4.2, 2.8), spp=8, precision=0, progress=False, max_steps=5, jacobian="flow")
+    assert r.jacobian == "flow" and r.jacobian_trials == []
+    with pytest.raises(ValueError, match="jacobian.*'fast'"):
+        tl.fit(scene, target, jacobian="fast", progress=False)
+
+
+@pytest.mark.slow
+def test_on_hard_shadows_the_trial_picks_flow_which_carries_them():
+    """The hard-shadow case of the suite (a point light, slats out of view: the ground's shadows carry most of
+    the blur signal). The AD Jacobian has no shadow edges: the fit with it alone ended at 1024 spp (stderr
+    0.43% / 0.40%), with flow at 256 (0.20% / 0.29%). The trial picked flow at seeds 0-3: the target's part
+    of AD's variance was 1.2-42x flow's, and its renders' part 0.8-4x at the trial's 64 spp but 3-18x in the
+    part that falls as 1/spp (flow's is mostly its Jacobian's noise times the renders', as 1/spp^2); each fit
+    ended at 256 spp, |z| < 0.9."""
+    scene, target, _ = suite.scene_and_target(suite.case("shadow_point"))
+    r = tl.fit(scene, target, precision=0.005, seed=0, progress=False)
+    by = {t["method"]: t for t in r.jacobian_trials}
+    assert set(by) == {"ad", "flow"}, r.jacobian_trials
+    assert all(t["seconds"] > 0 and all(map(math.isfinite, t["rel_own"] + t["rel_first"] + t["rel_second"]))
+               for t in by.values()), r.jacobian_trials
+    assert r.jacobian == "flow" and r.converged, (r.summary(), r.jacobian_trials)
+    assert any(s["stage"] == "choose" and s["renders"] == 4 for s in r.stages), r.stages
+    z = ((r.focus_dist - 3.5) / r.focus_dist_stderr, (r.defocus_angle - 2.5) / r.defocus_angle_stderr)
+    assert max(map(abs, z)) < 4, (z, r.summary())

@@ -1,0 +1,175 @@
+"""``fit(jacobian="auto")``: the precision rounds' lens Jacobian, the one that reaches the goal soonest here.
+
+Neither estimator is ahead on every scene (docs/fit.md, "Which Jacobian"). ``ad`` is nearly noise-free between
+silhouettes on `direct`-lit scenes, but misses the derivative of what its edge term does not trace: hard
+shadows, the indirect light's edges, untraced shapes (information lost to the fit, not a bias: the estimating
+equation holds for any Jacobian). ``flow`` carries every edge at about four paths a sample, with noise
+wherever the rim's paths differ from the sample's. Which one costs less for a given stderr depends on the
+scene and the lens, so it is measured where it pays: when the final stage's first round (with ``ad``) ends
+short of the precision goal, a pair of Jacobians of each method at that round's root and spp (:func:`choose`)
+gives the work of one Jacobian (:func:`_clock`) and the paired estimate's variance in three parts, the
+target's (which more samples leave: larger for a Jacobian that misses part of the derivative), the renders'
+through the mean Jacobian (falling as 1/spp) and the Jacobian's noise times the renders' (as 1/spp^2).
+The method whose work to the goal is the smaller is the rounds' (:func:`best`). A fit that meets its goal in
+the first round measures nothing.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import mitsuba as mi
+import numpy as np
+
+from .. import backend
+from ..bridge import Renderer
+from ..render import METHODS, flow_applies
+from .level import Level
+from .run import Run, _seeds
+
+#: ``fit(jacobian=AUTO)``: the precision rounds' method chosen by :func:`choose`.
+AUTO = "auto"
+JACOBIANS = (AUTO,) + METHODS
+
+
+@dataclass(frozen=True)
+class JacobianTrial:
+    """One method's pair at the first round's root, ``spp`` a Jacobian: ``seconds`` of work for one Jacobian
+    (with its image; :func:`_clock`), and the paired estimate's variance per parameter (focus_dist,
+    defocus_angle), over its value squared, in three parts (:func:`choose`): ``rel_own``, the target's noise (and any misfit), which more
+    samples leave; ``rel_first``, the renders' noise through the mean Jacobian, falling as 1/spp;
+    ``rel_second``, the Jacobian's noise times the renders', falling as 1/spp^2."""
+
+    method: str
+    spp: int
+    seconds: float
+    rel_own: tuple
+    rel_first: tuple
+    rel_second: tuple
+
+    def variance(self, factor: float) -> np.ndarray:
+        """The relative variances at ``factor`` times ``spp``."""
+        return (np.asarray(self.rel_own) + np.asarray(self.rel_first) / factor
+                + np.asarray(self.rel_second) / factor ** 2)
+
+    def spp_factor(self, goal: float) -> float:
+        """The factor on ``spp`` at which both relative variances are within ``goal`` (at least 1; infinite
+        where the target's part alone is not)."""
+        own, a, b = (np.asarray(x) for x in (self.rel_own, self.rel_first, self.rel_second))
+        if not (np.all(np.isfinite(own + a + b)) and np.all(own < goal)):
+            return math.inf
+        # the root x = 1/factor of b x^2 + a x = goal - own, per parameter
+        c = goal - own
+        x = np.where(b > 0, 2 * c / (a + np.sqrt(a * a + 4 * b * c)), c / np.maximum(a, 1e-300))
+        return max(1.0, float(np.max(1.0 / x)))
+
+    def to_dict(self) -> dict:
+        return dict(method=self.method, spp=self.spp, seconds=self.seconds, rel_own=list(self.rel_own),
+                    rel_first=list(self.rel_first), rel_second=list(self.rel_second))
+
+
+def best(trials, goal: float, max_factor: float) -> int:
+    """The index of the trial that meets a relative variance ``goal`` on both parameters within ``max_factor``
+    times its spp in the least time (seconds x :meth:`JacobianTrial.spp_factor`); where none can, the one
+    that comes nearest at ``max_factor`` (:meth:`JacobianTrial.variance`); the first on ties and where nothing
+    is finite."""
+    cost = [t.seconds * f if (f := t.spp_factor(goal)) <= max_factor else math.inf for t in trials]
+    if any(math.isfinite(c) for c in cost):
+        return min(range(len(trials)), key=lambda i: (cost[i], i))
+    near = [float(np.max(t.variance(max_factor))) for t in trials]
+    return min(range(len(trials)), key=lambda i: (near[i] if math.isfinite(near[i]) else math.inf, i))
+
+
+def candidates(scene, integrator) -> tuple:
+    """The methods that apply to this scene and integrator, ``ad`` first (the fit's up to the first final
+    round): ``ad`` needs an AD variant and an integrator that carries camera derivatives, ``flow`` a
+    box-filtered RGB film and a ray-sampling integrator (:func:`thinlens.render.flow_applies`)."""
+    out = []
+    if backend.is_ad_variant() and not isinstance(integrator, mi.ad.integrators.common.ADIntegrator):
+        out.append("ad")
+    if flow_applies(scene, integrator):
+        out.append("flow")
+    return tuple(out)
+
+
+def first_order(J, D, s) -> np.ndarray:
+    """(J^T D)^-1 (sum_e J_e J_e^T s_e) (D^T J)^-1 (2 x 2, lens units): the covariance of the root of
+    sum_e J_e r_e = 0 under residual noise of variance s_e per element, D the model's derivative.
+    ``J``, ``D``: pairs (a, b) of weighted Jacobians (H, W, C, 2), J_a independent of J_b and D_b, J_b of D_a,
+    so that each product is unbiased; ``s`` (H, W, C) independent of both (J = D: the Gauss-Markov bound)."""
+    Ja, Jb = J
+    Da, Db = D
+    A = 0.5 * (np.einsum("hwck,hwcl->kl", Ja, Db) + np.einsum("hwck,hwcl->kl", Jb, Da))
+    B = 0.5 * (np.einsum("hwck,hwcl,hwc->kl", Ja, Jb, s) + np.einsum("hwck,hwcl,hwc->kl", Jb, Ja, s))
+    with np.errstate(all="ignore"):
+        try:
+            Ai = np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            return np.full((2, 2), np.inf)
+    return Ai @ B @ Ai.T
+
+
+def _clock() -> float:
+    """Seconds of work: on the CPU backend this process's CPU time (every thread's: a shared machine's other
+    load moves it less than the wall clock), else the wall clock (the GPU's work is not the process's)."""
+    return time.process_time() if mi.variant().startswith("llvm") else time.perf_counter()
+
+
+def _pair(level: Level, lens, renderer: Renderer, seeds, spp: int, run: Run):
+    """A pair of ``renderer``'s Jacobians at ``lens`` with ``seeds``: (seconds of the second, its weighted
+    arrays (J_a, J_b, r_a, r_b), its Monte Carlo covariance). The pair becomes ``run``'s latest call (its
+    history, its renderer count)."""
+    f, a = (float(x) for x in lens)
+    out, seconds = [], []
+    for s in seeds:
+        t = _clock()
+        out.append(renderer.jacobian(f, a, s, spp))
+        seconds.append(_clock() - t)
+    renderer.notify("pair", f, a, np.stack([o[0] for o in out]), np.stack([o[1] for o in out]))
+    return seconds[1], run._pair(level), run.noise_covariance(level)
+
+
+def choose(level: Level, lens, methods, *, integrator, edges, seed: int, spp: int, run: Run, goal: float,
+           max_factor: float):
+    """(the method of ``methods`` whose trial at ``lens`` and ``spp`` is :func:`best` for the relative variance
+    ``goal`` within ``max_factor`` x ``spp``, every :class:`JacobianTrial`). The last pair is ``run``'s latest
+    call.
+
+    Each method's pair has seeds of its own (110 + 2i and 111 + 2i of ``seed``, which no stage uses). The
+    model's derivative D is ``flow``'s (unbiased on every scene, ``docs/jacobian.md``). With G = :func:`first_order` of a method's
+    Jacobians, D and s_e, the renders' per-element variance at ``spp`` from the other method's pair
+    ((q_a - q_b)^2 / 2: independent of this method's Jacobians):
+
+    - the renders' part through the mean Jacobian is G / 2 (both halves of the paired equation carry it),
+      the rest of the pair's Monte Carlo variance (:func:`.uncertainty.monte_carlo_covariance`) is the
+      Jacobian's noise times the renders' (which a noisy Jacobian has much of at low spp);
+    - the target's part is kappa G, the target's noise taken as the renders' scaled by one factor, kappa =
+      the mean squared residual at the root over the mean s_e (r_a r_b: the noise-corrected loss). Both
+      means are over every element, so that kappa is known to a fraction even where the target's noise is a
+      thirtieth of the renders' (the difference of the pair's total and Monte Carlo variances, which
+      :func:`.stages._next_spp` splits at higher spp, is too noisy here to show it).
+    """
+    if "flow" not in methods or len(methods) != 2:
+        raise ValueError(f"choose: needs 'flow' and one other method (flow's is the model's derivative), got {methods}")
+    run.stage, run.iteration = "choose", 0
+    pairs = {m: _pair(level, lens, Renderer(level.scene, integrator=integrator, edges=edges, method=m,
+                                            counter=run.counter(level)),
+                      (_seeds(seed, 110 + 2 * i), _seeds(seed, 111 + 2 * i)), spp, run)
+             for i, m in enumerate(methods)}
+    D = pairs["flow"][1][:2]
+    lens = np.asarray(lens, dtype=np.float64)
+
+    def rel(cov):
+        ok = cov is not None and np.all(np.isfinite(cov))
+        return np.clip(np.diag(cov), 0, None) / lens ** 2 if ok else np.full(2, np.inf)
+
+    trials = []
+    for m, (sec, arr, mc) in pairs.items():
+        q = pairs[next(o for o in methods if o != m)][1][2:]
+        s = 0.5 * (q[0] - q[1]) ** 2
+        kappa = max(float(np.sum(arr[2] * arr[3])), 0.0) / max(float(np.sum(s)), 1e-300)
+        g = rel(first_order(arr[:2], D, s))
+        trials.append(JacobianTrial(m, int(spp), sec, *(tuple(float(x) for x in v)
+                                                         for v in (kappa * g, g / 2, np.clip(rel(mc) - g / 2, 0, None)))))
+    return trials[best(trials, goal, max_factor)].method, trials
