@@ -55,7 +55,7 @@ def test_a_fit_that_meets_its_goal_at_once_measures_nothing_and_a_method_given_i
     scene = tl.load_scene(tl.scenes.example_path("tilted_plane"), width=32, height=24, spp=8)
     tl.set_lens(scene, focus_dist=4.0, defocus_angle=3.0)
     target = tl.render(scene, focus_dist=4.0, defocus_angle=3.0, spp=256, seed=5)
-    r = tl.fit(scene, target, init=(4.2, 2.8), spp=8, precision=0, progress=False, max_steps=5)
+    r = tl.fit(scene, target, init=(4.2, 2.8), spp=8, precision=0, progress=False, max_steps=5, jacobian="auto")
     assert r.jacobian == "ad" and r.jacobian_trials == []
     r = tl.fit(scene, target, init=(4.2, 2.8), spp=8, precision=0, progress=False, max_steps=5, jacobian="flow")
     assert r.jacobian == "flow" and r.jacobian_trials == []
@@ -72,7 +72,7 @@ def test_on_hard_shadows_the_trial_picks_flow_which_carries_them():
     part that falls as 1/spp (flow's is mostly its Jacobian's noise times the renders', as 1/spp^2); each fit
     ended at 256 spp, |z| < 0.9."""
     scene, target, _ = suite.scene_and_target(suite.case("shadow_point"))
-    r = tl.fit(scene, target, precision=0.005, seed=0, progress=False)
+    r = tl.fit(scene, target, precision=0.005, seed=0, progress=False, jacobian="auto")
     by = {t["method"]: t for t in r.jacobian_trials}
     assert set(by) == {"ad", "flow"}, r.jacobian_trials
     assert all(t["seconds"] > 0 and all(map(math.isfinite, t["rel_own"] + t["rel_first"] + t["rel_second"]))

@@ -31,6 +31,7 @@ def main(argv=None):
     ap.add_argument("--precision", type=float, default=None, help="the goal for every case (default: each case's)")
     ap.add_argument("--max-spp", type=int, default=None, help="the precision goal's spp budget (default: the fit's)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--jacobian", default="ad", choices=("ad", "auto", "flow"), help="fit(jacobian=...) for every case")
     ap.add_argument("--noise-weights", default="auto", choices=("auto", "on", "off"),
                     help="FitConfig.noise_weights for every case (default: the fit's, auto)")
     args = ap.parse_args(argv)
@@ -49,6 +50,7 @@ def main(argv=None):
         try:
             goal = c.precision if args.precision is None else args.precision
             r = tl.fit(scene, target, precision=goal, max_spp=args.max_spp or c.max_spp, seed=args.seed, progress=False,
+                       jacobian=args.jacobian,
                        target_filter=c.target_filter,
                        config=tl.FitConfig(noise_weights=WEIGHTS[args.noise_weights]))
         except Exception as e:  # recorded, the suite goes on

@@ -1,7 +1,7 @@
 """Recover focus_dist and defocus_angle of a scene's camera from a target image.
 
     thinlens-fit (or python scripts/fit_focus.py) SCENE TARGET [--init F,A] [--spp N] [--precision P] [--max-spp N]
-                                [--solver S] [--json OUT.json] [--plot OUT.png] [--seed S] [--no-edges] [--jacobian auto|ad|flow]
+                                [--solver S] [--json OUT.json] [--plot OUT.png] [--seed S] [--no-edges] [--jacobian ad|auto|flow]
                                 [--report mitsuba|blender|pbrt|physical [--lens-mm MM] [--sensor-width-mm MM]]
 
 SCENE: Mitsuba XML whose first sensor is perspective, thinlens or dr_thinlens
@@ -51,10 +51,10 @@ def main(argv=None):
     ap.add_argument("--json", default=None, help="write the FitResult here")
     ap.add_argument("--plot", default=None, help="write a figure here (PNG)")
     ap.add_argument("--no-edges", action="store_true", help="interior derivatives only (for comparison)")
-    ap.add_argument("--jacobian", default="auto", choices=("auto", "ad", "flow"),
-                    help="the Jacobians weighting the fit: auto (default: the final stage's measured at the refined "
-                         "lens), ad, or flow, whose derivative holds on every scene (hard shadows, any shape): "
-                         "docs/fit.md")
+    ap.add_argument("--jacobian", default="ad", choices=("ad", "auto", "flow"),
+                    help="the Jacobians weighting the fit: ad (default), auto (the precision rounds' picked by a "
+                         "trial at the first round's root), or flow, whose derivative holds on every scene (hard "
+                         "shadows, any shape): docs/fit.md")
     ap.add_argument("--report", default=None, metavar="TERMS",
                     help="also give the lens in mitsuba, blender, pbrt or physical terms (stderr by the delta method)")
     ap.add_argument("--lens-mm", type=float, default=None,

@@ -26,7 +26,7 @@ from .target_blur import ESTIMATE, estimate_target_filter
 
 
 def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, solver="levenberg-marquardt", mask=None,
-        seed=0, progress=True, exposure="fit", target_filter=None, edges=True, jacobian=AUTO, unbiased=True,
+        seed=0, progress=True, exposure="fit", target_filter=None, edges=True, jacobian="ad", unbiased=True,
         max_steps=40, rtol=1e-4, atol=1e-7, config: FitConfig | None = None) -> FitResult:
     """Recover (focus_dist, defocus_angle) of the scene's camera from ``target``.
 
@@ -54,10 +54,11 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     beside the lens (:mod:`thinlens.fitting.target_blur`; a few fits' cost);
     ``edges``, ``jacobian``: passed to :func:`thinlens.jacobian` (its ``edges`` and ``method``): the
     fit's Jacobians weight its estimating equation, which is unbiased for any of them, so the choice
-    trades precision per sample and cost (docs/fit.md, "Which Jacobian"): ``"auto"`` (default: ``"ad"``
-    up to the final stage's first round; where that round misses the precision goal, the later rounds
-    with whichever of ``"ad"`` and ``"flow"`` a pair of each at its root finds the sooner to a given
-    stderr, :mod:`thinlens.fitting.choice`), ``"ad"``, or
+    trades precision per sample and cost (docs/fit.md, "Which Jacobian"): ``"ad"`` (default),
+    ``"auto"`` (``"ad"`` up to the final stage's first round; where that round misses the precision
+    goal, the later rounds with whichever of ``"ad"`` and ``"flow"`` a pair of each at its root finds
+    the sooner to a given stderr, :mod:`thinlens.fitting.choice`; not the default: on a blur of tens
+    of pixels it picked flow, whose stderr it underestimated 3.6x), or
     ``"flow"``, whose derivative holds on every scene (hard shadows, any shape);
     ``unbiased=False``: plain L2 everywhere, for comparison only; ``config``:
     a :class:`FitConfig`.
