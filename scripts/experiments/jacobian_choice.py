@@ -31,10 +31,10 @@ def problem(name):
     scene, target, _ = suite.scene_and_target(c)
     if c.target_filter is not None:
         scene = with_target_filter(scene, c.target_filter)
-    p = _Problem.make(scene, target, init=None, spp=None, max_spp=None, solver="levenberg-marquardt", mask=None,
+    p = _Problem.make(scene, target, init=None, spp=None, max_spp=c.max_spp, solver="levenberg-marquardt", mask=None,
                       exposure="fit", config=FitConfig())
     integ, _ = choose_integrator(p.scene)
-    return Level(p.scene, p.target, p.weight, 1, p.fit_gain), integ, c.truth, c.precision
+    return Level(p.scene, p.target, p.weight, 1, p.fit_gain), integ, c.truth, c.precision, p.max_spp
 
 
 def noise_weighted(level, integ, lens, spp):
@@ -55,19 +55,13 @@ def measured(level, integ, lens, method, spp, seeds):
     mean seconds of work of a Jacobian (each pair's second; the trial's clock)."""
     import numpy as np
     from thinlens.bridge import Renderer
-    from thinlens.fitting.choice import _clock
+    from thinlens.fitting.choice import _pair
     from thinlens.fitting.run import Run, _seeds
     run = Run(False)
     r = Renderer(level.scene, integrator=integ, method=method, counter=run.counter(level))
     v, t = [], []
     for k in range(seeds):
-        out = []
-        for i in (0, 1):
-            t0 = _clock()
-            out.append(r.jacobian(*lens, _seeds(1000 + k, i), spp))
-            dt = _clock() - t0
-        t.append(dt)
-        r.notify("pair", *lens, np.stack([o[0] for o in out]), np.stack([o[1] for o in out]))
+        t.append(_pair(level, lens, r, (_seeds(1000 + k, 0), _seeds(1000 + k, 1)), spp, run)[0])
         cov = run.pair_covariance(level, at=np.asarray(lens))[0]
         v.append(np.diag(cov) / np.asarray(lens) ** 2)
     return np.mean(v, axis=0), float(np.mean(t))
@@ -79,6 +73,7 @@ def main(argv=None):
     ap.add_argument("--spp", type=int, default=64, help="the trial's spp (the fit's first final round's)")
     ap.add_argument("--spps", default="256,1024")
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--max-spp", type=int, default=None, help="the goal's spp budget (default: the case's, as the fit's)")
     ap.add_argument("--weights", default="noise", choices=("noise", "flat"),
                     help="the pixels' weights: the fit's noise weights from a pair at --spp (as its rounds after a "
                          "first that missed the goal), or flat")
@@ -93,10 +88,10 @@ def main(argv=None):
           + " spp | measured | spp to the goal: predicted · measured | seconds to it: predicted · measured | picked | faster |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name in args.cases.split(","):
-        level, integ, truth, precision = problem(name)
+        level, integ, truth, precision, max_spp = problem(name)
         if args.weights == "noise":
             level = noise_weighted(level, integ, truth, args.spp)
-        goal, max_factor = (0.9 * precision) ** 2, 16 * 64 / args.spp
+        goal, max_factor = (0.9 * precision) ** 2, (args.max_spp or max_spp) / args.spp
         _, trials = choose(level, truth, ("ad", "flow"), integrator=integ, edges=True, seed=7, spp=args.spp,
                            run=Run(False), goal=goal, max_factor=max_factor)
         pick = trials[best(trials, goal, max_factor)].method

@@ -42,8 +42,8 @@ class FitResult:
 
     ``jacobian``: the lens Jacobian of the final stage (``ad`` or ``flow``);
     ``jacobian_trials``: with ``fit(jacobian="auto")``, each candidate's pair
-    at the refined lens that chose it (:class:`thinlens.fitting.choice.JacobianTrial`:
-    method, spp, seconds, rel_var, cost).
+    at the first final round's root that chose it (:class:`thinlens.fitting.choice.JacobianTrial`:
+    method, spp, seconds, rel_own, rel_first, rel_second; empty where no trial ran).
 
     ``weights``: how the final stage weighed the pixels, ``"noise"`` (by
     1/sigma, ``FitConfig.noise_weights``: :mod:`thinlens.fitting.weights`)
