@@ -60,7 +60,7 @@ def decide(level, zs, scored, spp_b, ambiguous, seed, coords, renderer, run, noi
                         key=lambda r: r[0])
         gap = _rank_gap(ranked, level)
     if gap < ambiguous:
-        ranked = _rank(level, zs, spp_b * 2, seed, 30, coords, renderer, run)
+        ranked = _rank(level, zs, spp_b * 2, seed, 32, coords, renderer, run)  # seeds 64, 65 (run._seeds)
         gap = _rank_gap(ranked, level)
     swamped = []
     while len(ranked) > 1 and gap < ambiguous and ranked[0][3] > noisier ** 2 * ranked[1][3]:
