@@ -6,7 +6,7 @@ import pytest
 
 import thinlens as tl
 from thinlens import suite
-from thinlens.fitting.choice import JacobianTrial, best, first_order
+from thinlens.fitting.choice import BREAD_NOISE, JacobianTrial, best, bread_noise, first_order, revise
 
 
 def test_first_order_is_unbiased_and_at_the_gauss_markov_bound_for_the_model_derivative():
@@ -51,6 +51,53 @@ def test_the_sooner_to_the_goal_is_picked_and_a_goal_out_of_reach_goes_to_the_ne
     assert best([lossy, far], goal, 16) == 0                           # neither reaches it: the nearer
     assert best([_trial("ad", 1.0, 0.0, math.inf, 0.0), _trial("flow", 1.0, 0.0, math.inf, 0.0)], goal, 16) == 0
     assert quiet.spp_factor(1.0) == 1.0                                # met already: at least 1
+
+
+def test_a_round_noisier_than_its_trial_scales_the_trial_and_chooses_again():
+    """A later round's measured variance above the trial's prediction at its spp scales the chosen method's
+    trial up to it (shapes_huge: flow's measured stderr 3.6x its trial's) and the choice is made again from the
+    scaled trial and the other's; a round within the prediction, or with no measurement, changes nothing."""
+    goal = 1e-5
+    ad = _trial("ad", 1.0, 0.0, 4e-5, 0.0)              # 4x its spp to the goal
+    fast = _trial("flow", 0.5, 0.0, 1e-5, 1.6e-4)
+    assert best([ad, fast], goal, 64) == 1               # flow chosen: 0.5 x ~4.5 against 1.0 x 4
+    pred = fast.variance(4.0)
+    m, up = revise([ad, fast], "flow", 13.0 * pred, 4 * 64, goal, 64)
+    assert m == "ad" and up.method == "flow" and up.scaled == pytest.approx(13.0) and up.at_spp == 256
+    assert np.allclose(up.variance(4.0), 13.0 * pred)
+    assert revise([ad, fast], "flow", 0.9 * pred, 256, goal, 64) == ("flow", None)
+    assert revise([ad, fast], "flow", np.full(2, np.nan), 256, goal, 64) == ("flow", None)
+    # the newest trial of a method stands: a second round scales the scaled one, not the first
+    m2, up2 = revise([ad, fast, up], "ad", 2.0 * ad.variance(16.0), 1024, goal, 64)
+    assert up2.method == "ad" and up2.scaled == pytest.approx(2.0) and m2 == "ad"
+    inf = revise([ad, fast], "flow", np.array([np.inf, 1.0]), 256, goal, 64)
+    assert inf[0] == "ad" and not math.isfinite(inf[1].spp_factor(goal))
+
+
+def test_bread_noise_tells_a_known_gauss_newton_matrix_from_a_noisy_one_and_gates_the_choice():
+    """A smooth Jacobian with little noise has a bread known to a few percent; one whose first column is mostly
+    noise (flow's focus_dist on a blur of tens of px) is beyond BREAD_NOISE or not positive definite, and
+    :func:`best` then keeps the first trial however fast the other's prediction. Measured at seeds 0-2: 0.005,
+    0.012-0.017, and infinite (twice) or 32."""
+    rng = np.random.default_rng(1)
+    yy, xx = np.mgrid[0:48, 0:64] / 16.0
+    D = np.stack([np.sin(xx + yy), np.cos(2 * xx - yy)], -1)[:, :, None, :].repeat(3, 2)  # (48, 64, 3, 2)
+    quiet = [D + rng.normal(scale=0.1, size=D.shape) for _ in range(2)]
+    assert bread_noise(*quiet) < 0.1
+    noisier = [D + rng.normal(scale=0.4, size=D.shape) for _ in range(2)]
+    assert bread_noise(*quiet) < bread_noise(*noisier) < BREAD_NOISE
+    lost = [x.copy() for x in noisier]
+    for x in lost:
+        x[..., 0] = 0.05 * D[..., 0] + rng.normal(scale=1.0, size=D.shape[:-1])
+    assert bread_noise(*lost) > BREAD_NOISE
+    goal = 1e-5
+    ad = _trial("ad", 1.0, 0.0, 4e-5, 0.0)
+    fast = _trial("flow", 0.5, 0.0, 1e-5, 1.6e-4)
+    assert best([ad, fast], goal, 64) == 1
+    gated = JacobianTrial("flow", 64, 0.5, (0.0, 0.0), (1e-5, 1e-5), (1.6e-4, 1.6e-4), bread_noise=0.97)
+    assert best([ad, gated], goal, 64) == 0
+    slow_first = JacobianTrial("ad", 64, 9.0, (0.0, 0.0), (4e-5, 4e-5), (0.0, 0.0), bread_noise=math.inf)
+    assert best([slow_first, fast], goal, 64) == 1       # the first is eligible whatever its bread, not chosen
 
 
 def test_a_fit_that_meets_its_goal_at_once_measures_nothing_and_a_method_given_is_kept():

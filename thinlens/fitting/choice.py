@@ -10,14 +10,17 @@ short of the precision goal, a pair of Jacobians of each method at that round's 
 gives the work of one Jacobian (:func:`_clock`) and the paired estimate's variance in three parts, the
 target's (which more samples leave: larger for a Jacobian that misses part of the derivative), the renders'
 through the mean Jacobian (falling as 1/spp) and the Jacobian's noise times the renders' (as 1/spp^2).
-The method whose work to the goal is the smaller is the rounds' (:func:`best`). A fit that meets its goal in
-the first round measures nothing.
+The method whose work to the goal is the smaller is the rounds' (:func:`best`), among those whose Gauss-Newton
+matrix the pair knows to a fraction (:func:`bread_noise`: where it does not, the estimate is a ratio with a
+noisy denominator, heavy-tailed, and the prediction fails). Each later round checks the prediction
+(:func:`revise`): a round noisier than its trial said scales the trial up to it and chooses again. A fit that
+meets its goal in the first round measures nothing.
 """
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mitsuba as mi
 import numpy as np
@@ -31,6 +34,16 @@ from .run import Run, _seeds
 #: ``fit(jacobian=AUTO)``: the precision rounds' method chosen by :func:`choose`.
 AUTO = "auto"
 JACOBIANS = (AUTO,) + METHODS
+#: A trial predicts by the first-order sandwich, which holds while the method's Gauss-Newton matrix is known
+#: to a fraction. Beyond a relative noise of BREAD_NOISE (:func:`bread_noise`) its inverse's second-order
+#: term alone changes the variance by BREAD_NOISE^2 = 25%, and no method is switched to (the first round's
+#: stays eligible). Measured at the trials' 64 spp, 3 pairs each: 0.04-0.16 where the prediction held
+#: (shadow_point, garden_path, shapes_direct, both methods but AD on shadow_point, 0.25); on shapes_huge (a
+#: blur of tens of px) flow 0.97, 21.8 and a matrix not positive definite (its trial's stderr 3.6x low), AD
+#: 0.31-0.70.
+BREAD_NOISE = 0.5
+#: Interleaved pixel groups per axis for :func:`bread_noise` (n x n groups).
+BREAD_GROUPS = 4
 
 
 @dataclass(frozen=True)
@@ -39,7 +52,10 @@ class JacobianTrial:
     (with its image; :func:`_clock`), and the paired estimate's variance per parameter (focus_dist,
     defocus_angle), over its value squared, in three parts (:func:`choose`): ``rel_own``, the target's noise (and any misfit), which more
     samples leave; ``rel_first``, the renders' noise through the mean Jacobian, falling as 1/spp;
-    ``rel_second``, the Jacobian's noise times the renders', falling as 1/spp^2."""
+    ``rel_second``, the Jacobian's noise times the renders', falling as 1/spp^2. ``bread_noise``: the
+    relative noise of the method's Gauss-Newton matrix in the pair (:func:`bread_noise`). ``scaled``: the factor a
+    later round's measurement put on all three (:func:`revise`; 1 for the trial itself), ``at_spp`` that
+    round's spp (0 for the trial itself)."""
 
     method: str
     spp: int
@@ -47,6 +63,9 @@ class JacobianTrial:
     rel_own: tuple
     rel_first: tuple
     rel_second: tuple
+    scaled: float = 1.0
+    at_spp: int = 0
+    bread_noise: float = 0.0
 
     def variance(self, factor: float) -> np.ndarray:
         """The relative variances at ``factor`` times ``spp``."""
@@ -66,19 +85,63 @@ class JacobianTrial:
 
     def to_dict(self) -> dict:
         return dict(method=self.method, spp=self.spp, seconds=self.seconds, rel_own=list(self.rel_own),
-                    rel_first=list(self.rel_first), rel_second=list(self.rel_second))
+                    rel_first=list(self.rel_first), rel_second=list(self.rel_second), scaled=self.scaled,
+                    at_spp=self.at_spp, bread_noise=self.bread_noise)
 
 
 def best(trials, goal: float, max_factor: float) -> int:
     """The index of the trial that meets a relative variance ``goal`` on both parameters within ``max_factor``
     times its spp in the least time (seconds x :meth:`JacobianTrial.spp_factor`); where none can, the one
     that comes nearest at ``max_factor`` (:meth:`JacobianTrial.variance`); the first on ties and where nothing
-    is finite."""
-    cost = [t.seconds * f if (f := t.spp_factor(goal)) <= max_factor else math.inf for t in trials]
-    if any(math.isfinite(c) for c in cost):
-        return min(range(len(trials)), key=lambda i: (cost[i], i))
-    near = [float(np.max(t.variance(max_factor))) for t in trials]
-    return min(range(len(trials)), key=lambda i: (near[i] if math.isfinite(near[i]) else math.inf, i))
+    is finite. Only the first trial (the first round's method) and those whose :func:`bread_noise` is within
+    BREAD_NOISE are eligible: the others' predictions do not hold."""
+    ok = [i for i, t in enumerate(trials) if i == 0 or t.bread_noise <= BREAD_NOISE]
+    cost = {i: t.seconds * f if (f := t.spp_factor(goal)) <= max_factor else math.inf
+            for i, t in ((i, trials[i]) for i in ok)}
+    if any(math.isfinite(c) for c in cost.values()):
+        return min(ok, key=lambda i: (cost[i], i))
+    near = {i: float(np.max(trials[i].variance(max_factor))) for i in ok}
+    return min(ok, key=lambda i: (near[i] if math.isfinite(near[i]) else math.inf, i))
+
+
+def bread_noise(Ja, Jb, groups: int = BREAD_GROUPS) -> float:
+    """The relative noise of a pair's Gauss-Newton matrix A = sym(sum J_a J_b^T) (2 x 2): the RMS of
+    A^-1/2 dA A^-1/2 (Frobenius), dA its noise, from the spread of ``groups``^2 interleaved pixel groups'
+    sums (pixel (i, j) in group (i mod n, j mod n): the groups see the same image, so their sums differ by
+    the noise; each group's deviation from A / n^2, times n, is one draw of dA). Infinite where A is not
+    positive definite. ``Ja``, ``Jb``: (H, W, C, 2), independent."""
+    x = 0.5 * (np.einsum("hwck,hwcl->hwkl", Ja, Jb) + np.einsum("hwck,hwcl->hwkl", Jb, Ja))
+    A = x.sum((0, 1))
+    ev, V = np.linalg.eigh(A)
+    if not (np.all(np.isfinite(ev)) and ev.min() > 0):
+        return math.inf
+    W = V @ np.diag(ev ** -0.5) @ V.T
+    g = groups * groups
+    dev = [W @ (x[i::groups, j::groups].sum((0, 1)) - A / g) @ W for i in range(groups) for j in range(groups)]
+    return float(math.sqrt(g / (g - 1) * sum(float(np.sum(d * d)) for d in dev)))
+
+
+def revise(trials, method: str, measured, spp: int, goal: float, max_factor: float):
+    """After a precision round with ``method`` at ``spp``: (the method :func:`best` picks once ``method``'s
+    latest trial is scaled up to the round's measured relative variances ``measured`` (the paired estimate's,
+    per parameter), that scaled trial; or None in its place where the round is within the prediction).
+
+    A trial is one pair at the first round's spp: a Jacobian whose noise is heavy-tailed (flow on a blur of
+    tens of pixels) can show a small spread there and a large one in the next round; the round's own
+    measurement, at more samples, then stands in for the trial's. Only upward: a round below the prediction
+    leaves the choice as it was. ``max_factor``: the budget over the trials' spp, as for :func:`best`."""
+    latest = {t.method: t for t in trials}  # the newest trial of each method, in the order first tried
+    t = latest[method]
+    with np.errstate(all="ignore"):
+        rho = float(np.max(np.asarray(measured, dtype=np.float64) / t.variance(spp / t.spp)))
+    if not rho > 1.0:  # NaN too: no measurement to go on
+        return method, None
+    scale = (lambda x: rho * x) if math.isfinite(rho) else (lambda x: math.inf)  # noqa: E731
+    up = replace(t, rel_own=tuple(map(scale, t.rel_own)), rel_first=tuple(map(scale, t.rel_first)),
+                 rel_second=tuple(map(scale, t.rel_second)), scaled=t.scaled * rho, at_spp=int(spp))
+    latest[method] = up
+    now = list(latest.values())
+    return now[best(now, goal, max_factor)].method, up
 
 
 def candidates(scene, integrator) -> tuple:
@@ -171,5 +234,6 @@ def choose(level: Level, lens, methods, *, integrator, edges, seed: int, spp: in
         kappa = max(float(np.sum(arr[2] * arr[3])), 0.0) / max(float(np.sum(s)), 1e-300)
         g = rel(first_order(arr[:2], D, s))
         trials.append(JacobianTrial(m, int(spp), sec, *(tuple(float(x) for x in v)
-                                                         for v in (kappa * g, g / 2, np.clip(rel(mc) - g / 2, 0, None)))))
+                                                         for v in (kappa * g, g / 2, np.clip(rel(mc) - g / 2, 0, None))),
+                                    bread_noise=bread_noise(*arr[:2])))
     return trials[best(trials, goal, max_factor)].method, trials

@@ -10,7 +10,7 @@ import numpy as np
 from ..bridge import NullRenderer, Renderer
 from ..camera import film_size, sensor_of
 from .checks import _Problem
-from .choice import choose
+from .choice import choose, revise
 from .config import FitConfig
 from .coords import Coords
 from .diagnostics import _blur_warning
@@ -338,12 +338,30 @@ def _final(full, z, stages, p: _Problem, run, corner, spp):
             nxt = min(p.max_spp, 4 * spp)
         elif rnd == 0 and auto:
             full = _auto_weighted(full, p, run)
-        if rnd == 0 and len(stages.methods) > 1:
-            stages.method, stages.trials = choose(full, stages.coords.to_lens_np(z), stages.methods,
-                                                  integrator=stages.integrator, edges=stages.edges, seed=stages.seed,
-                                                  spp=spp, run=run, goal=(0.9 * (cfg.precision or 0.0)) ** 2,
-                                                  max_factor=p.max_spp / spp)
+        if len(stages.methods) > 1:
+            _choose(full, z, stages, p, run, spp, rnd)
         spp = nxt
+
+
+def _choose(full, z, stages, p: _Problem, run, spp, rnd):
+    """``fit(jacobian="auto")``: after the first final round, the later rounds' Jacobian (:func:`.choice.choose`);
+    after a later one, the choice again where the round's measured variance exceeds its trial's prediction
+    (:func:`.choice.revise`, the scaled trial kept with the trials)."""
+    lens = stages.coords.to_lens_np(z)
+    goal = (0.9 * (p.config.precision or 0.0)) ** 2
+    if rnd == 0:
+        stages.method, stages.trials = choose(full, lens, stages.methods, integrator=stages.integrator,
+                                              edges=stages.edges, seed=stages.seed, spp=spp, run=run, goal=goal,
+                                              max_factor=p.max_spp / spp)
+        return
+    cov = run.pair_covariance(full, at=np.asarray(lens))
+    if cov is None or not stages.trials:
+        return
+    measured = np.diag(cov[0]) / np.asarray(lens, dtype=np.float64) ** 2
+    method, up = revise(stages.trials, stages.method, measured, spp, goal, p.max_spp / stages.trials[0].spp)
+    if up is not None:
+        stages.trials.append(up)
+        stages.method = method
 
 
 def _next_spp(full, z, stages, p: _Problem, run, spp, first):
