@@ -130,3 +130,25 @@ def test_on_hard_shadows_the_trial_picks_flow_which_carries_them():
     assert any(s["stage"] == "choose" and s["renders"] == 4 for s in r.stages), r.stages
     z = ((r.focus_dist - 3.5) / r.focus_dist_stderr, (r.defocus_angle - 2.5) / r.defocus_angle_stderr)
     assert max(map(abs, z)) < 4, (z, r.summary())
+
+
+def test_on_a_blur_of_tens_of_pixels_flow_is_not_switched_to():
+    """shapes_huge (20 deg: flow's focus_dist column mostly noise at the trial's spp): flow's pair does not know
+    its Gauss-Newton matrix (bread noise beyond BREAD_NOISE or infinite), so the trial keeps ad whatever flow's
+    predicted variance. At full size and 64 spp flow's bread noise measured inf, 21.8 and 0.97 over 3 pairs
+    (scripts/experiments/bread_noise.py). Here, at half size, seeds 0-7: 8.6, inf, 18.0, 0.38, 1.04, inf, 1.17,
+    1.32; at seed 3 (0.38) the trial picked flow, and it is the next round's check (:func:`revise`) that
+    goes back: the gate is not the only guard."""
+    from thinlens.fitting.choice import choose
+    from thinlens.fitting.level import Level
+    from thinlens.fitting.run import Run
+    from thinlens.fitting.scene import choose_integrator
+    c = suite.case("shapes_huge")
+    scene, target, _ = suite.scene_and_target(c, scale=2, target_spp=1024)
+    level = Level(scene, np.asarray(target, np.float64), np.ones(target.shape[:2] + (1,)), 1, True)
+    integ, _ = choose_integrator(scene)
+    method, trials = choose(level, c.truth, ("ad", "flow"), integrator=integ, edges=True, seed=0, spp=64,
+                            run=Run(False), goal=(0.9 * c.precision) ** 2, max_factor=c.max_spp / 64)
+    by = {t.method: t for t in trials}
+    assert by["flow"].bread_noise > BREAD_NOISE, by["flow"]
+    assert method == "ad"

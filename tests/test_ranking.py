@@ -83,3 +83,19 @@ def test_a_noisier_truth_beats_a_precise_candidate_that_is_off():
     for seed in range(4):
         ranked, gap, swamped = _decide(level, renderer, seed)
         assert ranked[0][1][0] == 2.0 and not swamped and gap > 3.0  # measured gap 4.0 at each seed
+
+
+def test_candidates_within_noise_are_scored_again_at_more_samples():
+    # The truth against a candidate 1% too dark (gain fixed): at the first rescoring's 16 spp the loss
+    # difference is a fraction of its noise, and one round took the wrong one at 3 of these 8 seeds (measured);
+    # rescoring at 4x the spp while within noise (max_spp given: 16, 64, 256) took the truth at all 8
+    # (gaps 1.8-3.5 standard errors).
+    level = _level(np.random.default_rng(3))
+    level.fit_gain = False
+    renderer = _Renderer(level.target, sd={1.0: 0.15, 2.0: 0.15}, scale={1.0: 1.0, 2.0: 0.99})
+    zs = [np.array([1.0, 1.0]), np.array([2.0, 1.0])]
+    once = [decide(level, zs, [None, None], 8, 3.0, s, _Coords(), renderer, _Run())[0][0][1][0] for s in range(8)]
+    raced = [decide(level, zs, [None, None], 8, 3.0, s, _Coords(), renderer, _Run(), max_spp=1024)[0][0][1][0]
+             for s in range(8)]
+    assert once.count(2.0) >= 1, "one round never wrong: the test does not exercise the rescoring"
+    assert raced == [1.0] * 8

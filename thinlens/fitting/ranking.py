@@ -37,7 +37,11 @@ def _rank_gap(ranked, level) -> float:
     return (l1 - l0) / se if se > 0 else math.inf
 
 
-def decide(level, zs, scored, spp_b, ambiguous, seed, coords, renderer, run, noisier=10.0):
+#: Rescorings of the refined candidates at most (:func:`decide`): twice the refinement's spp, then 4x each time.
+RESCORES = 3
+
+
+def decide(level, zs, scored, spp_b, ambiguous, seed, coords, renderer, run, noisier=10.0, max_spp=None):
     """The refined candidates ``zs`` ranked by the noise-corrected loss, best first, the runner-up's gap in
     standard errors, and the candidates set aside as swamped by their own noise: (ranked, gap, swamped).
 
@@ -45,7 +49,9 @@ def decide(level, zs, scored, spp_b, ambiguous, seed, coords, renderer, run, noi
     per-pixel terms and loss variances, None where a stage failed):
     common-random-number losses already paid for. Where they do not separate
     the two best by ``ambiguous`` standard errors, two fresh renders at each
-    end at twice the refinement's ``spp_b`` decide. Where those do not
+    end at twice the refinement's ``spp_b`` decide, and while those do not, again at 4x the spp (fresh
+    seeds), up to RESCORES rounds within ``max_spp`` (None: one round): a subtle blur's candidates can
+    differ by a fraction of the loss's noise at the refinement's spp. Where those do not
     either, and the lower loss is ``noisier`` times less precise than the
     other (its Monte Carlo standard error), it is set aside and the next
     compared: a lens that throws most rays past the scene renders a dark
@@ -59,9 +65,11 @@ def decide(level, zs, scored, spp_b, ambiguous, seed, coords, renderer, run, noi
         ranked = sorted(((float(t.sum()) / level.n_used, zr, t, v) for zr, (t, v) in zip(zs, scored)),
                         key=lambda r: r[0])
         gap = _rank_gap(ranked, level)
-    if gap < ambiguous:
-        ranked = _rank(level, zs, spp_b * 2, seed, 32, coords, renderer, run)  # seeds 64, 65 (run._seeds)
+    spp, k = spp_b * 2, 32  # seeds 64-69 (run._seeds)
+    while gap < ambiguous and k < 32 + RESCORES and (k == 32 or max_spp is not None and spp <= max_spp):
+        ranked = _rank(level, zs, spp, seed, k, coords, renderer, run)
         gap = _rank_gap(ranked, level)
+        spp, k = spp * 4, k + 1
     swamped = []
     while len(ranked) > 1 and gap < ambiguous and ranked[0][3] > noisier ** 2 * ranked[1][3]:
         swamped.append(ranked.pop(0))

@@ -43,7 +43,9 @@ class FitResult:
     ``jacobian``: the lens Jacobian of the final stage (``ad`` or ``flow``);
     ``jacobian_trials``: with ``fit(jacobian="auto")``, each candidate's pair
     at the first final round's root that chose it (:class:`thinlens.fitting.choice.JacobianTrial`:
-    method, spp, seconds, rel_own, rel_first, rel_second; empty where no trial ran).
+    method, spp, seconds, rel_own, rel_first, rel_second, bread_noise), then each trial a later
+    round scaled up to its measured variance (``scaled``, ``at_spp``; :func:`thinlens.fitting.choice.revise`);
+    empty where no trial ran.
 
     ``weights``: how the final stage weighed the pixels, ``"noise"`` (by
     1/sigma, ``FitConfig.noise_weights``: :mod:`thinlens.fitting.weights`)

@@ -146,7 +146,7 @@ class Run:
 def _seeds(seed: int, k: int) -> int:
     """The ``k``-th Monte Carlo seed of a fit with base ``seed``. Each stage draws its own indices, so that
     no two stages' renders share random numbers: the scale's Jacobian 1; the refinement 40-43 (pairs 2k, 2k+1 of
-    k = 20, 21), the final rounds 80-103 (k = 40 + 2 round, and + 1); the uncertainty 50-52; the ranking 64, 65;
+    k = 20, 21), the final rounds 80-103 (k = 40 + 2 round, and + 1); the uncertainty 50-52; the ranking 64-69;
     the corner test 60-63; the noise weights 70, 71; the Jacobian's trial 110-113; the search and zoom
     from bases of their own (100, 200 + round)."""
     return int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, k)[0])

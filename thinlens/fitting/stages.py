@@ -216,7 +216,8 @@ def _refine_starts(full, starts, stages, p: _Problem, seed, run, coords, rendere
         return starts[0], None
     if len(zs) == 1:
         return zs[0], mc_var[0]
-    ranked, gap, swamped = decide(full, zs, scored, spp_b, cfg.ambiguous, seed, coords, renderer, run)
+    ranked, gap, swamped = decide(full, zs, scored, spp_b, cfg.ambiguous, seed, coords, renderer, run,
+                                  max_spp=p.max_spp)
     for _, z_s, _, v in swamped:
         f_s, a_s = coords.to_lens_np(z_s)
         p.warnings.append(f"noisy candidate set aside: focus_dist={f_s:.4g}, defocus_angle={a_s:.4g} had the lowest loss, "
