@@ -84,9 +84,9 @@ def main(argv=None):
     from thinlens.fitting.choice import best, choose
     from thinlens.fitting.run import Run
     spps = [int(s) for s in args.spps.split(",")]
-    print("| case | method | trial s | predicted stderr f · angle at " + " · ".join(map(str, spps))
+    print("| case | method | trial s | bread noise | predicted stderr f · angle at " + " · ".join(map(str, spps))
           + " spp | measured | spp to the goal: predicted · measured | seconds to it: predicted · measured | picked | faster |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name in args.cases.split(","):
         level, integ, truth, precision, max_spp = problem(name)
         if args.weights == "noise":
@@ -119,7 +119,7 @@ def main(argv=None):
         def s_(x):
             return "-" if not np.isfinite(x) else f"{x:.2f}"
         for i, (t, pred, meas, n_pred, n_meas, c_pred, c_meas) in enumerate(rows):
-            print(f"| {name} | {t.method} | {t.seconds:.3f} | {' · '.join(se(v) for v in pred)} | "
+            print(f"| {name} | {t.method} | {t.seconds:.3f} | {t.bread_noise:.3g} | {' · '.join(se(v) for v in pred)} | "
                   f"{' · '.join(se(v) for v, _ in meas)} | {n(n_pred)} · {n(n_meas)} | {s_(c_pred)} · {s_(c_meas)} | "
                   f"{'yes' if t.method == pick else ''} | {'yes' if i == fastest else ''} |", flush=True)
 
