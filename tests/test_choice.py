@@ -55,21 +55,28 @@ def test_the_sooner_to_the_goal_is_picked_and_a_goal_out_of_reach_goes_to_the_ne
 
 def test_a_round_noisier_than_its_trial_scales_the_trial_and_chooses_again():
     """A later round's measured variance above the trial's prediction at its spp scales the chosen method's
-    trial up to it (shapes_huge: flow's measured stderr 3.6x its trial's) and the choice is made again from the
-    scaled trial and the other's; a round within the prediction, or with no measurement, changes nothing."""
+    trial up to it and the choice is made again. Up to TRIAL_ERROR the excess is taken as common (the other
+    method's unmeasured trial scaled alike: interior_area's AD round at 256 spp measured 2.9x its trial, and
+    without that the fit switched to flow for a round); beyond it the method's own (flow on shapes_huge:
+    1248x at 1024 spp). A round within the prediction, or with no measurement, changes nothing."""
     goal = 1e-5
     ad = _trial("ad", 1.0, 0.0, 4e-5, 0.0)              # 4x its spp to the goal
     fast = _trial("flow", 0.5, 0.0, 1e-5, 1.6e-4)
     assert best([ad, fast], goal, 64) == 1               # flow chosen: 0.5 x ~4.5 against 1.0 x 4
-    pred = fast.variance(4.0)
-    m, up = revise([ad, fast], "flow", 13.0 * pred, 4 * 64, goal, 64)
-    assert m == "ad" and up.method == "flow" and up.scaled == pytest.approx(13.0) and up.at_spp == 256
-    assert np.allclose(up.variance(4.0), 13.0 * pred)
-    assert revise([ad, fast], "flow", 0.9 * pred, 256, goal, 64) == ("flow", None)
-    assert revise([ad, fast], "flow", np.full(2, np.nan), 256, goal, 64) == ("flow", None)
+    pred = fast.variance(16.0)
+    m, up = revise([ad, fast], "flow", 1248.0 * pred, 16 * 64, goal, 64)
+    assert m == "ad" and up.method == "flow" and up.scaled == pytest.approx(1248.0) and up.at_spp == 1024
+    assert np.allclose(up.variance(16.0), 1248.0 * pred)
+    assert revise([ad, fast], "flow", 13.0 * pred, 1024, goal, 64)[0] == "flow"  # 2.4x beyond the common 5.4
+    assert revise([ad, fast], "flow", 0.9 * pred, 1024, goal, 64) == ("flow", None)
+    assert revise([ad, fast], "flow", np.full(2, np.nan), 1024, goal, 64) == ("flow", None)
+    near = _trial("flow", 1.1, 0.0, 4e-5, 0.0)          # 4.4 against ad's 4: ad chosen
+    assert best([ad, near], goal, 64) == 0
+    m, up = revise([ad, near], "ad", 2.9 * ad.variance(4.0), 256, goal, 64)
+    assert m == "ad" and up.scaled == pytest.approx(2.9)
     # the newest trial of a method stands: a second round scales the scaled one, not the first
-    m2, up2 = revise([ad, fast, up], "ad", 2.0 * ad.variance(16.0), 1024, goal, 64)
-    assert up2.method == "ad" and up2.scaled == pytest.approx(2.0) and m2 == "ad"
+    m2, up2 = revise([ad, near, up], "ad", 2.0 * up.variance(16.0), 1024, goal, 64)
+    assert up2.method == "ad" and up2.scaled == pytest.approx(5.8)
     inf = revise([ad, fast], "flow", np.array([np.inf, 1.0]), 256, goal, 64)
     assert inf[0] == "ad" and not math.isfinite(inf[1].spp_factor(goal))
 

@@ -44,6 +44,11 @@ JACOBIANS = (AUTO,) + METHODS
 BREAD_NOISE = 0.5
 #: Interleaved pixel groups per axis for :func:`bread_noise` (n x n groups).
 BREAD_GROUPS = 4
+#: How far a trial's predicted variance runs low for either method, at most, as measured
+#: (scripts/experiments/jacobian_choice.py, docs/fit.md: AD on shadow_point at 1024 spp, stderr 0.19%
+#: predicted and 0.44% measured, (0.44 / 0.19)^2 = 5.4; 1.0-1.6x in stderr elsewhere). :func:`revise` takes
+#: a round's excess up to it as common to both methods.
+TRIAL_ERROR = 5.4
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,13 @@ def bread_noise(Ja, Jb, groups: int = BREAD_GROUPS) -> float:
     return float(math.sqrt(g / (g - 1) * sum(float(np.sum(d * d)) for d in dev)))
 
 
+def _scaled(t: JacobianTrial, rho: float, at_spp: int) -> JacobianTrial:
+    """``t`` with its three parts times ``rho`` (infinite for an infinite ``rho``)."""
+    scale = (lambda x: rho * x) if math.isfinite(rho) else (lambda x: math.inf)  # noqa: E731
+    return replace(t, rel_own=tuple(map(scale, t.rel_own)), rel_first=tuple(map(scale, t.rel_first)),
+                   rel_second=tuple(map(scale, t.rel_second)), scaled=t.scaled * rho, at_spp=int(at_spp))
+
+
 def revise(trials, method: str, measured, spp: int, goal: float, max_factor: float):
     """After a precision round with ``method`` at ``spp``: (the method :func:`best` picks once ``method``'s
     latest trial is scaled up to the round's measured relative variances ``measured`` (the paired estimate's,
@@ -129,18 +141,19 @@ def revise(trials, method: str, measured, spp: int, goal: float, max_factor: flo
     A trial is one pair at the first round's spp: a Jacobian whose noise is heavy-tailed (flow on a blur of
     tens of pixels) can show a small spread there and a large one in the next round; the round's own
     measurement, at more samples, then stands in for the trial's. Only upward: a round below the prediction
-    leaves the choice as it was. ``max_factor``: the budget over the trials' spp, as for :func:`best`."""
+    leaves the choice as it was. The trials' predictions run low for both methods, by up to TRIAL_ERROR in
+    variance: so much of the excess is taken as common, and the other methods' unmeasured trials are
+    scaled by it too; only the excess beyond it is the method's own. ``max_factor``: the budget over the
+    trials' spp, as for :func:`best`."""
     latest = {t.method: t for t in trials}  # the newest trial of each method, in the order first tried
     t = latest[method]
     with np.errstate(all="ignore"):
         rho = float(np.max(np.asarray(measured, dtype=np.float64) / t.variance(spp / t.spp)))
     if not rho > 1.0:  # NaN too: no measurement to go on
         return method, None
-    scale = (lambda x: rho * x) if math.isfinite(rho) else (lambda x: math.inf)  # noqa: E731
-    up = replace(t, rel_own=tuple(map(scale, t.rel_own)), rel_first=tuple(map(scale, t.rel_first)),
-                 rel_second=tuple(map(scale, t.rel_second)), scaled=t.scaled * rho, at_spp=int(spp))
-    latest[method] = up
-    now = list(latest.values())
+    up = _scaled(t, rho, spp)
+    common = min(rho, TRIAL_ERROR)
+    now = [up if m == method else (_scaled(o, common, 0) if o.scaled == 1.0 else o) for m, o in latest.items()]
     return now[best(now, goal, max_factor)].method, up
 
 
