@@ -144,8 +144,7 @@ def test_on_a_blur_of_tens_of_pixels_flow_is_not_switched_to():
     its Gauss-Newton matrix (bread noise beyond BREAD_NOISE or infinite), so the trial keeps ad whatever flow's
     predicted variance. At full size and 64 spp flow's bread noise measured inf, 21.8 and 0.97 over 3 pairs
     (scripts/experiments/bread_noise.py). Here, at half size, seeds 0-7: 8.6, inf, 18.0, 0.38, 1.04, inf, 1.17,
-    1.32; at seed 3 (0.38) the trial picked flow, and it is the next round's check (:func:`revise`) that
-    goes back: the gate is not the only guard."""
+    1.32; at seed 3 (0.38) the trial picked flow: there the next round's check (:func:`revise`) is the guard."""
     from thinlens.fitting.choice import choose
     from thinlens.fitting.level import Level
     from thinlens.fitting.run import Run

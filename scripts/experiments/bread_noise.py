@@ -28,13 +28,12 @@ def main(argv=None):
     import numpy as np
     from jacobian_choice import noise_weighted, problem
     from thinlens.bridge import Renderer
-    from thinlens.fitting.choice import BREAD_GROUPS, BREAD_NOISE, _pair, bread_noise
+    from thinlens.fitting.choice import BREAD_NOISE, _pair, bread_noise, group_sums
     from thinlens.fitting.run import Run, _seeds
 
-    def diag_rel(Ja, Jb, n=BREAD_GROUPS):
+    def diag_rel(Ja, Jb):
         x = np.einsum("hwck,hwck->hwk", Ja, Jb)
-        a = x.sum((0, 1))
-        g = np.array([x[i::n, j::n].sum((0, 1)) for i in range(n) for j in range(n)])
+        a, g = x.sum((0, 1)), group_sums(x)
         se = np.sqrt(len(g) / (len(g) - 1) * ((g - a / len(g)) ** 2).sum(0))
         return se / np.abs(a)
 

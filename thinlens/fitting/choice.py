@@ -101,8 +101,7 @@ def best(trials, goal: float, max_factor: float) -> int:
     is finite. Only the first trial (the first round's method) and those whose :func:`bread_noise` is within
     BREAD_NOISE are eligible: the others' predictions do not hold."""
     ok = [i for i, t in enumerate(trials) if i == 0 or t.bread_noise <= BREAD_NOISE]
-    cost = {i: t.seconds * f if (f := t.spp_factor(goal)) <= max_factor else math.inf
-            for i, t in ((i, trials[i]) for i in ok)}
+    cost = {i: trials[i].seconds * f if (f := trials[i].spp_factor(goal)) <= max_factor else math.inf for i in ok}
     if any(math.isfinite(c) for c in cost.values()):
         return min(ok, key=lambda i: (cost[i], i))
     near = {i: float(np.max(trials[i].variance(max_factor))) for i in ok}
@@ -121,9 +120,16 @@ def bread_noise(Ja, Jb, groups: int = BREAD_GROUPS) -> float:
     if not (np.all(np.isfinite(ev)) and ev.min() > 0):
         return math.inf
     W = V @ np.diag(ev ** -0.5) @ V.T
-    g = groups * groups
-    dev = [W @ (x[i::groups, j::groups].sum((0, 1)) - A / g) @ W for i in range(groups) for j in range(groups)]
+    parts = group_sums(x, groups)
+    g = len(parts)
+    dev = [W @ (part - A / g) @ W for part in parts]
     return float(math.sqrt(g / (g - 1) * sum(float(np.sum(d * d)) for d in dev)))
+
+
+def group_sums(x: np.ndarray, groups: int = BREAD_GROUPS) -> np.ndarray:
+    """Sums of per-pixel terms ``x`` (H, W, ...) over ``groups``^2 interleaved pixel groups (pixel (i, j) in
+    group (i mod n, j mod n)): (groups^2, ...)."""
+    return np.array([x[i::groups, j::groups].sum((0, 1)) for i in range(groups) for j in range(groups)])
 
 
 def _scaled(t: JacobianTrial, rho: float, at_spp: int) -> JacobianTrial:
@@ -153,7 +159,7 @@ def revise(trials, method: str, measured, spp: int, goal: float, max_factor: flo
         return method, None
     up = _scaled(t, rho, spp)
     common = min(rho, TRIAL_ERROR)
-    now = [up if m == method else (_scaled(o, common, 0) if o.scaled == 1.0 else o) for m, o in latest.items()]
+    now = [up if m == method else (_scaled(o, common, 0) if o.at_spp == 0 else o) for m, o in latest.items()]
     return now[best(now, goal, max_factor)].method, up
 
 
