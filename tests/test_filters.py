@@ -211,3 +211,40 @@ def test_light_tracing_refused_with_filter():
     # as a RuntimeError ("error while performing a custom differentiable operation")
     with pytest.raises(RuntimeError):
         mi.render(sc, integrator=mi.load_dict({"type": "ptracer"}), spp=1)
+
+
+def test_with_box_film_renders_the_films_rfilter_in_the_sensor():
+    """A film's Mitsuba rfilter (hdrfilm's default is the Gaussian of stddev 0.5) becomes the sensor's
+    pixel_filter on a box film, where flow and the mosaic apply (same image in expectation:
+    test_warp_gaussian_equals_mitsuba_gaussian_rfilter); the fit leaves out the pixels within the
+    filter's radius of the border, where Mitsuba's film renormalises its weights."""
+    from thinlens.camera import camera_dict, with_box_film, with_sensor
+    from thinlens.fitting.pipeline import _boxed
+    from thinlens.render import flow_applies
+    sc = tl.load_scene(SCENE, width=W, height=H, spp=4, **LENS)
+    assert with_box_film(sc) is sc  # a box film already
+    g = with_sensor(sc, camera_dict(sc, film={"type": "hdrfilm", "width": W, "height": H}))
+    assert not flow_applies(g)
+    out = with_box_film(g)
+    assert tl.sensor_of(out).pixel_filter.spec == "gaussian:0.5" and flow_applies(out)
+    assert tl.get_lens(out) == pytest.approx(tl.get_lens(g))
+    assert with_box_film(out) is out  # compounding refused: the filter is the sensor's now
+    _, mask = _boxed(g, None)
+    assert mask.shape == (H, W) and mask[2:-2, 2:-2].all() and mask.sum() == (H - 4) * (W - 4)
+    user = np.ones((H, W), dtype=bool)
+    user[:, :W // 2] = False
+    assert _boxed(g, user)[1].sum() == (H - 4) * (W // 2 - 2)
+    assert _boxed(sc, user)[1] is user  # nothing converted: the user's mask as given
+
+
+@pytest.mark.parametrize("rfilter, spec", [({"type": "gaussian", "stddev": 0.3}, "gaussian:0.3"),
+                                           ({"type": "tent", "radius": 1.5}, "tent:1.5"),
+                                           ({"type": "lanczos", "lobes": 2}, "lanczos:2"),
+                                           ({"type": "mitchell"}, "mitchell"), ({"type": "catmullrom"}, "catmullrom"),
+                                           ({"type": "mitchell", "B": 0.2, "C": 0.4}, None)])
+def test_rfilter_spec(rfilter, spec):
+    import mitsuba as mi
+    rf = mi.load_dict(rfilter)
+    assert F.rfilter_spec(rf) == spec
+    if spec is not None:
+        assert F.parse(spec).radius == pytest.approx(rf.radius(), rel=1e-6)

@@ -81,6 +81,39 @@ def test_load_scene_converts_sensor_kinds(kind):
     assert tl.get_lens(scene2) == pytest.approx((7.0, 1.5))
 
 
+def _instanced(sensor):
+    """Two instances of a shape group (a sphere) before a wall, under a constant sky, with ``sensor``."""
+    T = mi.ScalarTransform4f
+    return {"type": "scene", "integrator": {"type": "direct"}, "sensor": sensor, "sky": {"type": "constant"},
+            "grp": {"type": "shapegroup", "ball": {"type": "sphere", "radius": 0.5}},
+            "a": {"type": "instance", "shapegroup": {"type": "ref", "id": "grp"}, "to_world": T().translate([-0.6, 0, 4])},
+            "b": {"type": "instance", "shapegroup": {"type": "ref", "id": "grp"}, "to_world": T().translate([0.7, 0, 7])},
+            "wall": {"type": "rectangle", "to_world": T().translate([0, 0, 10]).scale(6).rotate([0, 1, 0], 180)}}
+
+
+@pytest.mark.parametrize("source", ["dict", "xml"])
+def test_load_scene_with_shape_group_instances(source, tmp_path):
+    """Mitsuba 3.9 cannot host a loaded instance in a new scene; load_scene then loads the source again with
+    dr_thinlens in the sensor's place: the image is the built-in thinlens's for the same seed."""
+    f, a = 5.0, 3.0
+    film = {"type": "hdrfilm", "width": 24, "height": 16, "rfilter": {"type": "box"}}
+    T = mi.ScalarTransform4f
+    sensor = {"type": "thinlens", "fov": 40.0, "to_world": T().look_at([0, 0, 0], [0, 0, 1], [0, 1, 0]),
+              "film": film, "sampler": {"type": "independent", "sample_count": 4}, **tl.builtin_thinlens_params(f, a)}
+    builtin = mi.load_dict(_instanced(sensor))
+    if source == "dict":
+        scene = tl.load_scene(_instanced(sensor))
+    else:
+        path = tmp_path / "instanced.xml"
+        config = mi.parser.ParserConfig(mi.variant())
+        mi.parser.write_file(mi.parser.parse_dict(config, _instanced(sensor)), str(path))
+        scene = tl.load_scene(str(path))
+    assert [s.class_name() for s in scene.shapes()].count("Instance") == 2
+    assert tl.get_lens(scene) == pytest.approx((f, a), rel=1e-5)
+    ours = tl.render(scene, spp=16, seed=3)
+    np.testing.assert_allclose(ours, np.array(mi.render(builtin, spp=16, seed=3)), atol=1e-5)
+
+
 def test_builtin_params_round_trip():
     d = tl.builtin_thinlens_params(5.0, 10.0)
     assert math.isclose(d["aperture_radius"], 5.0 * math.tan(math.radians(5.0)))

@@ -187,3 +187,32 @@ def with_target_filter(scene, spec):
     d = camera_dict(scene)
     d["pixel_filter"] = pf.spec
     return with_sensor(scene, d)
+
+
+def with_box_film(scene):
+    """``scene`` (a thinlens scene) with its film's Mitsuba ``rfilter`` rendered as the dr_thinlens
+    ``pixel_filter`` of the same kernel (:func:`thinlens.filters.rfilter_spec`) on a box film, or ``scene``
+    itself where that does not apply: a box film already, a pixel_filter of its own (the two would compound),
+    an rfilter without a spec, a crop window, a film other than ``hdrfilm``, shapes Mitsuba cannot host in
+    a new scene (shape-group instances).
+
+    The same image in expectation (see :func:`with_target_filter`; Mitsuba's ``hdrfilm`` default is the
+    Gaussian of stddev 0.5), with each sample in its own pixel: the flow Jacobian, the AD Jacobian's
+    one-kernel path and the mosaic of lenses all need that.
+    """
+    s = sensor_of(scene)
+    film = s.film()
+    rf = film.rfilter()
+    if film.class_name() != "HDRFilm" or (rf.class_name() == "BoxFilter" and rf.radius() <= 0.5 + 1e-6):
+        return scene
+    spec = _filters.rfilter_spec(rf)
+    if spec is None or not s.pixel_filter.is_identity or tuple(film.crop_size()) != tuple(film.size()):
+        return scene
+    w, h = (int(v) for v in film.size())
+    d = camera_dict(scene, film={"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"},
+                                 **pixel_format(film)})
+    d["pixel_filter"] = _filters.parse(spec).spec
+    try:
+        return with_sensor(scene, d)
+    except RuntimeError:  # Mitsuba 3.9 cannot host a loaded shape-group instance in a new scene
+        return scene

@@ -72,6 +72,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -263,6 +264,21 @@ def _build(kind, param, radius) -> PixelFilter:
 # Scenes with the target's filter
 # --------------------------------------------------------------------------
 
-#: Mitsuba's rfilters and their specs here (same kernels: see the module's table).
-MITSUBA_RFILTERS = {"box": "box", "tent": "tent", "gaussian": "gaussian", "mitchell": "mitchell",
-                    "catmullrom": "catmullrom", "lanczos": "lanczos"}
+def rfilter_spec(rf) -> str | None:
+    """The spec here of a Mitsuba ``rfilter`` object (same kernel: the module's table), or None for one this
+    module does not have (Mitchell–Netravali with other B, C than 1/3, 1/3; a plugin of another's)."""
+    name, r = rf.class_name(), float(rf.radius())
+    if name == "BoxFilter":
+        return "box" if abs(r - 0.5) < 1e-6 else f"box:{2 * r:g}"
+    if name == "GaussianFilter":
+        return f"gaussian:{r / 4:g}"  # Mitsuba's radius is 4 stddev
+    if name == "TentFilter":
+        return f"tent:{r:g}"
+    if name == "CatmullRomFilter":
+        return "catmullrom"
+    if name == "LanczosSincFilter":
+        return f"lanczos:{r:g}"  # its radius is its lobe count
+    if name == "MitchellNetravaliFilter":
+        b, c = (float(x) for x in re.findall(r"\b[BC]=([0-9.]+)", str(rf)))
+        return "mitchell" if abs(b - 1 / 3) < 1e-4 and abs(c - 1 / 3) < 1e-4 else None
+    return None

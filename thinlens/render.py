@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from . import backend, camera, edges as _edges, filters, flow as _flow, lensterms
 from .camera import film_size, get_lens, is_dr_thinlens, pixel_format, sampler_seed, sensor_of, set_lens
+from .integrators import ad_trace, integrator_name
 from .mosaic import format_offsets
 from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist
 
@@ -45,6 +46,11 @@ def lens_from_builtin(focus_distance: float, aperture_radius: float) -> dict:
 # --------------------------------------------------------------------------
 # Scenes
 # --------------------------------------------------------------------------
+
+#: Mitsuba's sensor plugins (the first of a scene dict's is the one :func:`load_scene` replaces).
+_SENSORS = ("perspective", "thinlens", "dr_thinlens", "orthographic", "radiancemeter", "irradiancemeter",
+            "distant", "batch")
+
 
 def _load_any(path_or_dict, xml_params: dict) -> mi.Scene:
     if isinstance(path_or_dict, mi.Scene):
@@ -148,7 +154,40 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
     try:
         return camera.with_sensor(scene, sensor_dict)
     except Exception as e:
-        raise ValueError(f"scene cannot take the dr_thinlens sensor: {_first_line(e)}") from None
+        if not any(sh.class_name() == "Instance" for sh in scene.shapes()) or isinstance(path_or_dict, mi.Scene):
+            raise ValueError(f"scene cannot take the dr_thinlens sensor: {_first_line(e)}") from None
+    # Mitsuba 3.9 cannot host a loaded shape-group instance in a new scene: the scene is loaded again from its
+    # source with the sensor replaced there
+    return _load_with_sensor(path_or_dict, xml_params, sensor_dict)
+
+
+def _load_with_sensor(path_or_dict, xml_params, sensor_dict) -> mi.Scene:
+    """The scene of a dict or XML file loaded with ``sensor_dict`` in place of its first sensor."""
+    if isinstance(path_or_dict, dict):
+        key = next(k for k, v in path_or_dict.items() if isinstance(v, mi.Sensor) or
+                   (isinstance(v, dict) and v.get("type") in _SENSORS))
+        return mi.load_dict({**path_or_dict, key: sensor_dict})
+    parser, variant = mi.parser, mi.variant()
+    config = parser.ParserConfig(variant)
+    resolver = mi.file_resolver()
+    paths = [resolver[i] for i in range(len(resolver))]
+    resolver.prepend(str(Path(path_or_dict).resolve().parent))  # as mi.load_file: the file's folder first
+    try:
+        state = parser.parse_file(config, str(path_or_dict), **{k: str(v) for k, v in xml_params.items()})
+        props = next(n for n in state.nodes if n.type == mi.ObjectType.Sensor).props
+        props.set_plugin_name("dr_thinlens")
+        for k in ("aperture_radius", "focus_distance", "fov", "fov_axis", "focal_length", "to_world"):
+            if k in props:
+                del props[k]
+        for k in ("focus_dist", "defocus_angle", "aperture", "pixel_filter", "fov", "fov_axis", "near_clip",
+                  "far_clip", "to_world", "shutter_open", "shutter_close"):
+            props[k] = sensor_dict[k]
+        parser.transform_all(config, state)
+        return parser.instantiate(config, state)
+    finally:
+        resolver.clear()
+        for p in paths:
+            resolver.append(p)
 
 
 def _check_spp(spp):
@@ -394,8 +433,10 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     ``method="ad"``: Dr.Jit's forward-mode AD plus the edge term, as follows.
     Two terms. The interior term (how each ray's hit point moves, film and lens
     samples held fixed) comes from Dr.Jit's forward-mode AD; it needs an AD
-    variant and an integrator that carries camera derivatives (``direct``,
-    ``path``: Mitsuba's PRB integrators detach the primary ray). With
+    variant and an integrator that carries camera derivatives: ``direct`` and
+    ``path`` do; for ``prb``, ``prb_projective`` and a media-free ``volpath``
+    it traces ``path`` with their settings, and for the others it raises
+    ValueError (:mod:`thinlens.integrators`). With
     ``edges=True`` (default) the boundary term of primary visibility -- occlusion
     edges and creases moving across the pixels as the lens changes -- is added,
     estimated by :func:`thinlens.edges.boundary_jacobian` with the same
@@ -425,9 +466,16 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
                       "edges and traces only some shapes (docs/edges.md)", stacklevel=2)
     if not backend.is_ad_variant():
         raise ValueError(f"jacobian(method='ad'): needs an AD variant (llvm_ad_rgb, cuda_ad_rgb), not {mi.variant()!r}")
-    if isinstance(integ, mi.ad.integrators.common.ADIntegrator):
-        raise ValueError(f"integrator {integ.class_name()}: Mitsuba's PRB-family integrators detach the "
-                         "primary ray, so they carry no camera derivatives; use 'direct' or 'path'")
+    trace = ad_trace(scene, integ)
+    if trace is None:
+        raise ValueError(f"integrator {integrator_name(integ)}: jacobian(method='ad') has no integrator to trace for it "
+                         "(thinlens.integrators: it detaches the camera ray, or Dr.Jit cannot differentiate its media); "
+                         "use method='flow'")
+    return _ad_jacobian(scene, s, trace.integrator, spp, seed, focus_dist, defocus_angle, edges, edge_spp)
+
+
+def _ad_jacobian(scene, s, integ, spp, seed, focus_dist, defocus_angle, edges, edge_spp):
+    """:func:`jacobian`'s ``method="ad"`` with the integrator ``integ`` to trace (:func:`.integrators.ad_trace`)."""
     p = mi.traverse(s)
     f, a = p["focus_dist"], p["defocus_angle"]
     dr.enable_grad(f, a)

@@ -27,6 +27,7 @@ import numpy as np
 
 from .. import backend
 from ..bridge import Renderer
+from ..integrators import ad_trace
 from ..render import METHODS, flow_applies
 from .level import Level
 from .run import Run, _seeds
@@ -165,10 +166,10 @@ def revise(trials, method: str, measured, spp: int, goal: float, max_factor: flo
 
 def candidates(scene, integrator) -> tuple:
     """The methods that apply to this scene and integrator, ``ad`` first (the fit's up to the first final
-    round): ``ad`` needs an AD variant and an integrator that carries camera derivatives, ``flow`` a
-    box-filtered RGB film and a ray-sampling integrator (:func:`thinlens.render.flow_applies`)."""
+    round): ``ad`` needs an AD variant and an integrator to trace (:func:`thinlens.integrators.ad_trace`),
+    ``flow`` a box-filtered RGB film and a ray-sampling integrator (:func:`thinlens.render.flow_applies`)."""
     out = []
-    if backend.is_ad_variant() and not isinstance(integrator, mi.ad.integrators.common.ADIntegrator):
+    if backend.is_ad_variant() and ad_trace(scene, integrator) is not None:
         out.append("ad")
     if flow_applies(scene, integrator):
         out.append("flow")

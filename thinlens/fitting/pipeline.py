@@ -9,8 +9,8 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import bridge
-from ..camera import get_lens, set_lens, with_target_filter
-from ..filters import parse
+from ..camera import film_size, get_lens, sensor_of, set_lens, with_box_film, with_target_filter
+from ..integrators import integrator_name
 from .checks import _Problem
 from .choice import AUTO, JACOBIANS, candidates
 from .config import FitConfig
@@ -79,11 +79,34 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
               edges=edges, jacobian=jacobian, unbiased=unbiased, max_steps=max_steps, rtol=rtol, atol=atol)
     if target_filter == ESTIMATE:
         return estimate_target_filter(_fit, scene, target, init, config, kw)
-    if target_filter is not None:
+    # the target's filter where given, else the film's own rendered by the sensor on a box film (same image
+    # in expectation; each sample in its own pixel: flow, the AD Jacobian's one kernel and the mosaic apply)
+    if target_filter is None:
+        scene, kw["mask"] = _boxed(scene, mask)
+    else:
         scene = with_target_filter(scene, target_filter)
     result, _ = _fit(scene, target, init, config, **kw)
-    result.target_filter = None if target_filter is None else parse(target_filter).spec
+    pf = sensor_of(scene).pixel_filter
+    result.target_filter = None if pf.is_identity else pf.spec
     return result
+
+
+def _boxed(scene, mask):
+    """The scene on a box film (:func:`thinlens.camera.with_box_film`) and the mask without the pixels where
+    the two images differ: within the rfilter's radius of the border, where Mitsuba's film renormalises its
+    splat weights over the samples it has (a film without a sample border)."""
+    boxed = with_box_film(scene)
+    film = sensor_of(scene).film()
+    if boxed is scene or film.sample_border():
+        return boxed, mask
+    n = math.ceil(film.rfilter().radius() - 1e-6)
+    h, w = film_size(scene)
+    inner = np.zeros((h, w), dtype=bool)
+    inner[n:h - n, n:w - n] = True
+    if mask is None:
+        return boxed, inner
+    mask = np.asarray(mask)
+    return boxed, (mask.astype(bool) & inner) if mask.shape == inner.shape else mask  # a wrong shape: _Problem says so
 
 
 def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progress, exposure, edges, jacobian,
@@ -105,7 +128,7 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         full = Level(p.scene, p.target, p.weight, 1, p.fit_gain)
         warm = warm_up(full, coords, rtol, atol) if solver in ("levenberg-marquardt", "gauss-newton") and unbiased else None
         methods = (candidates(p.scene, integrator) if edges else ("ad",)) or ("ad",)
-        method = methods[0] if jacobian == AUTO else jacobian
+        method = methods[0] if jacobian == AUTO else _method(jacobian, methods, integrator, p.warnings)
         renderer = bridge.Renderer(p.scene, integrator=integrator, edges=edges, method=method)
         starts = _starts(p, full, coords, (z_lo, z_hi), renderer, seed, run)
         if warm is not None:
@@ -159,3 +182,12 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
                        stages=_stage_stats(run), history=run.history, renders=run.renders,
                        wall_time_s=time.perf_counter() - run.t0)
     return result, unc["blur_step"]
+
+
+def _method(jacobian, methods, integrator, warnings) -> str:
+    """The Jacobian asked for where it applies to the scene, else the one that does, with a warning."""
+    if jacobian in methods:
+        return jacobian
+    warnings.append(f"jacobian: {jacobian!r} does not apply to this scene (integrator {integrator_name(integrator)}: "
+                    f"thinlens.integrators, thinlens.render.flow_applies); the fit uses {methods[0]!r}")
+    return methods[0]

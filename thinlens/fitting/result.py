@@ -32,7 +32,9 @@ class FitResult:
     stage's samples per pixel; ``stages``: per stage (search, zoom, refine,
     final, corner, ...) its evaluations, renderer calls and seconds.
     ``target_filter``: the pixel filter the fit rendered for the target (a
-    :mod:`thinlens.filters` spec; None: the scene's film). With
+    :mod:`thinlens.filters` spec; None: the box pixel); a film's own Mitsuba
+    ``rfilter`` other than a box is rendered as the sensor's ``pixel_filter``
+    on a box film (:func:`thinlens.camera.with_box_film`). With
     ``target_filter="estimate"``, ``target_blur`` and ``target_blur_stderr``
     (px^2): the variance of the Gaussian blur of the box pixel estimated for
     the target (negative: sharper than a box), ``filter_shape_z`` the score

@@ -1,0 +1,79 @@
+"""The integrator the AD Jacobian traces in place of a scene's own.
+
+``jacobian(method="ad")`` needs an integrator whose forward-mode AD carries
+the camera ray's derivatives. Mitsuba's own split three ways:
+
+| scene's integrator | the AD Jacobian traces | why |
+|---|---|---|
+| ``direct``, ``path`` | itself | AD through the camera ray as it is |
+| ``prb``, ``prb_projective`` | ``path``, same ``max_depth``, ``rr_depth``, ``hide_emitters`` | they detach the camera ray (no camera derivatives); their primal image is ``path``'s, sample for sample (same seeds) |
+| ``volpath``, ``volpathmis``, ``prbvolpath``, no medium in the scene | ``path``, same settings | Dr.Jit 1.5 aborts the process compiling their symbolic loop's forward derivative (LLVM: "Instruction does not dominate all uses"); without media they estimate ``path``'s image (other samples, the same expectation) |
+| the same, with a medium | none: ``flow`` | the same abort; with evaluated loops it compiles, but 4 x 256 spp at 32 x 24 px had not ended in 10 minutes |
+| ``prb_basic``, ``direct_projective``, others | none: ``flow`` | no stand-in with the same image (``prb_basic`` never samples emitters, so it misses delta lights) |
+
+Where there is none, ``jacobian(method="ad")`` raises ValueError and the fit
+takes ``flow`` (:func:`thinlens.fitting.choice.candidates`).
+
+The fit's Jacobians only weight its estimating equation, whose residuals
+are the scene's own integrator's renders: a stand-in with the same expected
+image changes no estimate's expectation.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mitsuba as mi
+
+from .camera import printed, sensor_of
+
+#: Python class names of Mitsuba's AD integrators whose primal image is ``path``'s with the same settings.
+PATH_LIKE = ("PRBIntegrator", "PathProjectiveIntegrator")
+#: Mitsuba integrators (``class_name()``, or the Python class's name) whose volumetric loop Dr.Jit 1.5
+#: cannot differentiate symbolically.
+VOLUMETRIC = ("VolumetricPathIntegrator", "VolpathMisIntegratorImpl", "PRBVolpathIntegrator")
+
+
+@dataclass(frozen=True)
+class ADTrace:
+    """What ``jacobian(method="ad")`` traces: ``integrator``, and ``note``, what stands in for the scene's
+    own (empty where it is the scene's own)."""
+    integrator: object
+    note: str = ""
+
+
+def integrator_name(integ) -> str:
+    """The integrator's class as Mitsuba names it (C++ plugins' ``class_name()``, Python ones' class)."""
+    return type(integ).__name__ if isinstance(integ, mi.ad.integrators.common.ADIntegrator) else integ.class_name()
+
+
+def _setting(integ, name, default):
+    """An integrator's setting: the Python attribute (AD integrators), else its printed value."""
+    if hasattr(integ, name) and not callable(getattr(integ, name)):
+        return getattr(integ, name)
+    value = printed(integ, name)
+    return default if value is None else type(default)(value) if not isinstance(default, bool) else value == "true"
+
+
+def has_media(scene) -> bool:
+    """Whether a medium is anywhere in the scene: the sensor's, or a shape's interior or exterior."""
+    if sensor_of(scene).get_medium() is not None:
+        return True
+    return any(sh.interior_medium() is not None or sh.exterior_medium() is not None for sh in scene.shapes())
+
+
+def _path_like(integ) -> object:
+    return mi.load_dict({"type": "path", "max_depth": int(_setting(integ, "max_depth", -1)),
+                         "rr_depth": int(_setting(integ, "rr_depth", 5)),
+                         "hide_emitters": bool(_setting(integ, "hide_emitters", False))})
+
+
+def ad_trace(scene, integ) -> ADTrace | None:
+    """What the AD Jacobian traces for the scene's integrator ``integ`` (the module's table), or None."""
+    name = integrator_name(integ)
+    if name in VOLUMETRIC:
+        return None if has_media(scene) else ADTrace(_path_like(integ), note=f"path for {name} (no medium)")
+    if name in PATH_LIKE:
+        return ADTrace(_path_like(integ), note=f"path for {name} (it detaches the camera ray)")
+    if isinstance(integ, mi.ad.integrators.common.ADIntegrator):
+        return None
+    return ADTrace(integ)
