@@ -1,4 +1,4 @@
-"""The no-blur corner test with common random numbers (thinlens.fitting.stages._corner_common).
+"""The no-blur corner test with common random numbers (thinlens.fitting.verdict.corner_common).
 
 A stand-in renderer, no rendering: per seed one noise image, shared by every
 lens (as common random numbers share the sample stream); the no-blur image
@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from thinlens.fitting.level import Level
-from thinlens.fitting.stages import _corner_common
+from thinlens.fitting.verdict import corner_common
 from thinlens.fitting.uncertainty import pair_variance
 
 H, W, C = 48, 48, 3
@@ -52,7 +52,7 @@ def test_common_seeds_decide_a_subtle_blur_that_independent_pairs_cannot():
     level = _level(rng)
     delta = 0.01 * rng.standard_normal((H, W, C))  # the no-blur image 1% off: a loss difference of 1e-4
     renderer = _Renderer(level.target, delta)
-    common = [_corner_common(level, (1.0, 1.0), 4, seed, _Run(), renderer) for seed in range(6)]
+    common = [corner_common(level, (1.0, 1.0), 4, seed, _Run(), renderer) for seed in range(6)]
     independent = [_independent_z(level, renderer, seed, 4) for seed in range(6)]
     assert min(common) > 3.0, common  # measured 4.8-7.7 over the six seeds
     assert max(independent) < 3.0, independent  # the test the fit runs first, inconclusive here: -0.1-1.4
@@ -62,4 +62,4 @@ def test_common_seeds_find_no_preference_where_the_images_agree():
     # No difference: z is 0 (the two pairs are the same images), never a preference for the estimate.
     level = _level(np.random.default_rng(4))
     renderer = _Renderer(level.target, 0.0)
-    assert _corner_common(level, (1.0, 1.0), 4, 0, _Run(), renderer) == 0.0
+    assert corner_common(level, (1.0, 1.0), 4, 0, _Run(), renderer) == 0.0

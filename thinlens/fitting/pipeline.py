@@ -18,10 +18,10 @@ from .coords import Coords
 from .diagnostics import _identifiability
 from .level import Level
 from .result import FitResult
-from .run import Run
+from .run import Run, stage_stats
 from .scene import _max_blur_px, choose_integrator, scene_depths
-from .stages import (_corner_gap, _final, _precision_met, _precision_warning, _refine_starts, _scale, _stage_stats,
-                     _Stages, _starts, _status, _uncertainty, _weighted, first_spp, warm_up)
+from . import verdict
+from .stages import _final, _refine_starts, _scale, _Stages, _starts, _uncertainty, _weighted, first_spp, warm_up
 from .target_blur import ESTIMATE, estimate_target_filter
 
 
@@ -57,8 +57,8 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     trades precision per sample and cost (docs/fit.md, "Which Jacobian"): ``"ad"`` (default),
     ``"auto"`` (``"ad"`` up to the final stage's first round; where that round misses the precision
     goal, the later rounds with whichever of ``"ad"`` and ``"flow"`` a pair of each at its root finds
-    the sooner to a given stderr, :mod:`thinlens.fitting.choice`; not the default: on a blur of tens
-    of pixels it picked flow, whose stderr it underestimated 3.6x), or
+    the sooner to a given stderr, :mod:`thinlens.fitting.choice`; not the default: its gate on the
+    trial's Gauss-Newton noise and its per-round check are measured on the suite at one seed), or
     ``"flow"``, whose derivative holds on every scene (hard shadows, any shape);
     ``unbiased=False``: plain L2 everywhere, for comparison only; ``config``:
     a :class:`FitConfig`.
@@ -142,7 +142,7 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         def corner(level, z, spp):  # the no-blur test, where the estimate's blur is one the image can show
             lens = coords.to_lens_np(z)
             ok_blur = _max_blur_px(p.scene, lens, depths) >= 0.5
-            return _corner_gap(level, lens, p, spp, seed, run, renderer) if ok_blur else math.nan
+            return verdict.corner_gap(level, lens, p, spp, seed, run, renderer) if ok_blur else math.nan
         z, ok, msg, spp_used, corner_z, full = _final(full, z, stages, p, run, corner, first_spp(p, stages, mc_var))
         if stages.method != method:  # the precision rounds' Jacobian (:mod:`.choice`)
             renderer = bridge.Renderer(p.scene, integrator=integrator, edges=edges, method=stages.method)
@@ -156,10 +156,10 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
         if not unc["paired"]:
             p.warnings.append("uncertainty: from fresh Jacobians at the estimate (the final stage did not converge)")
         corner = corner_z if ok else math.nan
-        status = _status(ok, lens, se, _max_blur_px(p.scene, lens, depths), corner, config, p.warnings)
-        precision_met = _precision_met(lens, se, config.precision)
+        status = verdict.status(ok, lens, se, _max_blur_px(p.scene, lens, depths), corner, config, p.warnings)
+        precision_met = verdict.precision_met(lens, se, config.precision)
         if status == "converged" and not precision_met and config.precision:
-            p.warnings.append(_precision_warning(lens, se, config.precision, spp_used, p.max_spp))
+            p.warnings.append(verdict.precision_warning(lens, se, config.precision, spp_used, p.max_spp))
     except Exception as e:
         err = bridge.take_error()
         if err is not None:
@@ -179,7 +179,7 @@ def _fit(scene, target, init, config, *, spp, max_spp, solver, mask, seed, progr
                        loss=None if final_pair is None else float(final_pair[0]),
                        precision=config.precision, precision_met=precision_met, spp=int(spp_used),
                        jacobian=stages.method, jacobian_trials=[t.to_dict() for t in stages.trials],
-                       stages=_stage_stats(run), history=run.history, renders=run.renders,
+                       stages=stage_stats(run), history=run.history, renders=run.renders,
                        wall_time_s=time.perf_counter() - run.t0)
     return result, unc["blur_step"]
 

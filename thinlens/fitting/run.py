@@ -150,3 +150,16 @@ def _seeds(seed: int, k: int) -> int:
     the corner test 60-63; the noise weights 70, 71; the Jacobian's trial 110-113; the search and zoom
     from bases of their own (100, 200 + round)."""
     return int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, k)[0])
+
+
+def stage_stats(run) -> list:
+    """Per stage: evaluations, renderer calls and seconds, from the history (stages in order of first use)."""
+    out, prev_r, prev_t = {}, 0, 0.0
+    for e in run.history:
+        name = e["stage"].rstrip("0123456789") or e["stage"]
+        s = out.setdefault(name, dict(stage=name, evaluations=0, renders=0, seconds=0.0))
+        s["evaluations"] += 1
+        s["renders"] += e["renders"] - prev_r
+        s["seconds"] += e["wall_time"] - prev_t
+        prev_r, prev_t = e["renders"], e["wall_time"]
+    return list(out.values())

@@ -1,4 +1,5 @@
-"""The fit's stages after the checks: starts, unbiased refinement, final stage with the precision goal, uncertainty, status."""
+"""The fit's stages after the checks: starts, unbiased refinement, the final stage with the precision goal, uncertainty
+(the verdict on them: :mod:`.verdict`)."""
 from __future__ import annotations
 
 import math
@@ -23,7 +24,7 @@ from .search import global_search
 from .solve import _dist, moved_less_than, solve
 from .stopping import within_noise
 from .twins import twins
-from .uncertainty import covariance, covariance_of_pair, pair_variance, weighting_gap
+from .uncertainty import covariance, covariance_of_pair, weighting_gap
 from .weights import noise_weights
 
 
@@ -309,7 +310,7 @@ def _flat_pays(full, lens, p: _Problem, run) -> bool:
 
 def _final(full, z, stages, p: _Problem, run, corner, spp):
     """The final stage at ``spp`` (:func:`first_spp`; fresh seeds), then at more spp while the precision goal is not met
-    (:func:`_next_spp`), or while ``corner(z, spp)`` (:func:`_corner_gap`; NaN: no corner to test) finds
+    (:func:`_next_spp`), or while ``corner(z, spp)`` (:func:`.verdict.corner_gap`; NaN: no corner to test) finds
     that the data do not yet prefer the estimate to the no-blur image: a subtle blur can meet the goal at
     an spp where the loss does not yet tell it from none (``precision`` 0 or None: one round, no more
     spp for either). With ``FitConfig.noise_weights`` "auto", the rounds after a first one that missed
@@ -479,95 +480,3 @@ def _weighting(full, lens, cov, gram, p: _Problem, run):
         if np.max(np.diag(cov_f) / lens_f ** 2) < np.max(np.diag(cov) / lens ** 2):
             return lens_f, cov_f, gram_f, "flat", gap_z
     return lens, cov, gram, "noise", gap_z
-
-
-def _corner_gap(full, lens, p: _Problem, spp, seed, run, renderer) -> float:
-    """How many standard errors the no-blur image's corrected loss lies above the estimate's.
-
-    The no-blur corner is a stationary point of every loss (the image's
-    derivative in the angle vanishes there), where a solver "converges"
-    whatever the data say: the estimate counts only if the data prefer it. The
-    estimate's loss is the final pair's; the pinhole's, two renders at spp/4
-    with fresh seeds (independent of the final pair: their variances add).
-    Where that does not decide (a subtle blur: the noise products of two
-    independent pairs swamp a small loss difference), :func:`_corner_common`
-    decides.
-    """
-    est = run.pair_loss(full)
-    if est is None:
-        return math.nan
-    pair = np.stack([renderer.render(lens[0], 0.0, _seeds(seed, 60 + i), max(2, spp // 4)) for i in (0, 1)])
-    run.renders += 2
-    ra, rb = full.residual(pair)
-    run.stage, run.iteration = "corner", 0
-    loss = float(np.sum(ra * rb)) / full.n_used
-    var = pair_variance(ra, rb) / full.n_used ** 2
-    run.log("corrected", (lens[0], 0.0), loss)
-    sd = math.sqrt(var + est[1])
-    z = (loss - est[0]) / sd if sd > 0 else math.inf
-    return z if z > p.config.corner_z else _corner_common(full, lens, spp, seed, run, renderer)
-
-
-def _corner_common(full, lens, spp, seed, run, renderer) -> float:
-    """The corner test with common random numbers: the estimate and the no-blur image, a pair each at the
-    final spp with the same fresh seeds, their losses' difference over its standard error
-    (:func:`pair_variance` of two lenses, one pair of seeds). The two images' noise is largely common,
-    and cancels in the difference; fresh seeds, because the final pair's own renders fitted the estimate
-    (its loss there is low by the fit)."""
-    seeds = (_seeds(seed, 62), _seeds(seed, 63))
-    r = full.residual(np.stack([renderer.render(lens[0], lens[1], sd, spp) for sd in seeds]))
-    q = full.residual(np.stack([renderer.render(lens[0], 0.0, sd, spp) for sd in seeds]))
-    run.renders += 4
-    run.stage, run.iteration = "corner", 1
-    diff = float(np.sum(q[0] * q[1]) - np.sum(r[0] * r[1])) / full.n_used
-    run.log("corrected", (lens[0], 0.0), float(np.sum(q[0] * q[1])) / full.n_used)
-    sd = math.sqrt(pair_variance(q[0], q[1], r[0], r[1])) / full.n_used
-    return diff / sd if sd > 0 else (math.inf if diff > 0 else 0.0)
-
-
-def _status(ok, lens, se, blur_px, corner, config: FitConfig, warnings) -> str:
-    """converged / undetermined / failed (see :func:`fit`), with a warning saying why where not converged."""
-    if not ok:
-        return "failed"
-    if blur_px < 0.5:
-        return "undetermined"  # _identifiability has said so: a near-pinhole image
-    if not (corner > config.corner_z):
-        warnings.append(f"undetermined: the data do not prefer this blur to none (the no-blur image's loss is "
-                        f"{corner:.1f} standard errors above the estimate's, under {config.corner_z:g})")
-        return "undetermined"
-    if not all(math.isfinite(e) and e < abs(v) for e, v in zip(se, lens)):
-        return "undetermined"  # _identifiability names the parameter
-    return "converged"
-
-
-def _precision_met(lens, se, precision) -> bool:
-    return bool(precision) and all(math.isfinite(e) and e <= precision * abs(v) for e, v in zip(se, lens))
-
-
-#: How the warning of :func:`_precision_warning` begins (:func:`_is_precision_warning`).
-_PRECISION_WARNING = "precision: stderrs"
-
-
-def _precision_warning(lens, se, precision, spp, max_spp=None) -> str:
-    """The warning of a converged fit whose stderrs ``se`` miss the goal at the reported ``lens``."""
-    budget = "" if max_spp is None else f" (max_spp {max_spp})"
-    return (f"{_PRECISION_WARNING} {100 * se[0] / lens[0]:.2g}% and {100 * se[1] / lens[1]:.2g}% miss the goal of "
-            f"{100 * precision:.2g}% at {spp} spp{budget}; raise max_spp or lower the goal")
-
-
-def _is_precision_warning(w: str) -> bool:
-    """Whether the warning ``w`` is :func:`_precision_warning`'s."""
-    return w.startswith(_PRECISION_WARNING)
-
-
-def _stage_stats(run) -> list:
-    """Per stage: evaluations, renderer calls and seconds, from the history (stages in order of first use)."""
-    out, prev_r, prev_t = {}, 0, 0.0
-    for e in run.history:
-        name = e["stage"].rstrip("0123456789") or e["stage"]
-        s = out.setdefault(name, dict(stage=name, evaluations=0, renders=0, seconds=0.0))
-        s["evaluations"] += 1
-        s["renders"] += e["renders"] - prev_r
-        s["seconds"] += e["wall_time"] - prev_t
-        prev_r, prev_t = e["renders"], e["wall_time"]
-    return list(out.values())

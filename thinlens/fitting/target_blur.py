@@ -43,7 +43,7 @@ from ..camera import with_target_filter
 from ..filters import parse
 from .config import FitConfig
 from .result import FitResult
-from .stages import _is_precision_warning, _precision_met, _precision_warning
+from .verdict import is_precision_warning, precision_met, precision_warning
 
 #: ``target_filter`` value of :func:`thinlens.fit` for an unknown filter, estimated as a nuisance.
 ESTIMATE = "estimate"
@@ -169,11 +169,11 @@ def _combine(fits, settled, config) -> FitResult:
         out.focus_dist, out.defocus_angle = f, a
         # the goal holds for the stderrs relative to the lens reported: the step can tip a fit that met it narrowly
         lens, se = (f, a), (out.focus_dist_stderr, out.defocus_angle_stderr)
-        out.precision_met = _precision_met(lens, se, config.precision)
+        out.precision_met = precision_met(lens, se, config.precision)
         if out.precision_met != result.precision_met:  # the last fit's precision warning, if any, no longer holds
-            out.warnings = [w for w in out.warnings if not _is_precision_warning(w)]
+            out.warnings = [w for w in out.warnings if not is_precision_warning(w)]
             if not out.precision_met and out.status == "converged":
-                out.warnings.append(_precision_warning(lens, se, config.precision, out.spp))
+                out.warnings.append(precision_warning(lens, se, config.precision, out.spp))
     est = s + float(d[2])
     out.target_blur, out.target_blur_stderr = est, float(step.stderr)
     out.message += (f"; the target's pixel filter estimated over {len(fits)} fits: the box blurred by a "
