@@ -541,7 +541,7 @@ def _ad_jacobian(scene, s, integ, spp, seed, focus_dist, defocus_angle, edges, e
             warnings.warn(f"jacobian: the edge term with a {s.pixel_filter.kind} pixel_filter weights edge points "
                           "by the filter's kernel (thinlens.edges.estimator._splat); unlike the box's, it is not yet "
                           "validated against finite differences (one of 4 pixel-level projections was 3.3 se "
-                          "off on spheres.xml)", stacklevel=2)
+                          "off on spheres.xml)", stacklevel=3)
         if edge_spp is None:
             jac = jac + _edges.budgeted_boundary_jacobian(scene, s, integ, n_spp, int(seed), jac, interior_var)
         else:

@@ -7,6 +7,8 @@
         --fd-seeds 16 --seeds 6                                                    # both against one reference
     .venv/bin/python scripts/bench/validate_jacobian.py --method ad --scenes interior --spps 1024 --fd-seeds 8 \
         --seeds 6 --edge-budget pilot                                              # its edge term at the fit's share
+    .venv/bin/python scripts/bench/validate_jacobian.py --method flow,ad --scenes spheres,shapes --spps 1024 \
+        --fd-seeds 4 --seeds 4 --pixel-filter gaussian:0.5                         # a pixel filter's
 
 Per scene (64 px wide, the lens of its suite case or example):
 
@@ -78,7 +80,9 @@ def reference(name, a):
     w = a.width
     h = max(BLOCK, int(round(w * h0 / w0 / BLOCK)) * BLOCK)
     sc = jacobian_scene(name, 64, w, h)
-    twin = C.builtin_twin(sc)
+    if a.pixel_filter:  # the built-in cannot render the sensor's filter: the reference differences dr_thinlens
+        sc = C.with_target_filter(sc, a.pixel_filter)
+    twin = sc if a.pixel_filter else C.builtin_twin(sc)
     steps = (0.02 * f, 0.04 * ang)
     t0 = time.perf_counter()
     fd = [blocks(V.fd_jacobian(twin, f, ang, spp=a.fd_spp, seed=s, steps=steps)) for s in range(a.fd_seeds)]
@@ -170,6 +174,9 @@ def main(argv=None):
     ap.add_argument("--spps", default=",".join(map(str, SPPS)), help="the Jacobian's spp, comma-separated")
     ap.add_argument("--edge-budget", default="chosen", choices=("chosen", "pilot"),
                     help="ad: the edge term at the budget its noise calls for, or at its pilot's share (the fit's)")
+    ap.add_argument("--pixel-filter", default=None,
+                    help="the sensor's pixel_filter (a thinlens.filters spec, e.g. gaussian:0.5, what fit() renders "
+                         "for Mitsuba's default film); the reference is then dr_thinlens's own differences")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     a.spps = tuple(int(x) for x in a.spps.split(",") if x)
