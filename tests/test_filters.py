@@ -248,3 +248,21 @@ def test_rfilter_spec(rfilter, spec):
     assert F.rfilter_spec(rf) == spec
     if spec is not None:
         assert F.parse(spec).radius == pytest.approx(rf.radius(), rel=1e-6)
+
+
+def test_fit_of_a_default_film_renders_its_gaussian():
+    """A target of Mitsuba's built-in thinlens through hdrfilm's default (Gaussian) film, fitted on that scene:
+    the fit renders gaussian:0.5 in the sensor on a box film (result.target_filter) and the lens is within
+    3 stderr. No precision goal (one final stage at 32 spp: the test's cost); fit seeds 0-3 on this target
+    gave errors of -1.47 to +0.69 stderr."""
+    import mitsuba as mi
+    from thinlens.camera import builtin_twin, camera_dict, with_sensor
+    truth = (6.5, 3.0)
+    scene = tl.load_scene(example_path("spheres"), width=64, height=48, spp=32, focus_dist=truth[0],
+                          defocus_angle=truth[1])
+    default_film = with_sensor(scene, camera_dict(scene, film={"type": "hdrfilm", "width": 64, "height": 48}))
+    target = np.array(mi.render(builtin_twin(default_film), spp=1024, seed=7))
+    r = tl.fit(default_film, target, precision=0, progress=False, seed=0)
+    assert r.status == "converged" and r.target_filter == "gaussian:0.5"
+    for v, se, t in ((r.focus_dist, r.focus_dist_stderr, truth[0]), (r.defocus_angle, r.defocus_angle_stderr, truth[1])):
+        assert abs(v - t) <= 3 * se, (v, se, t)
