@@ -462,8 +462,9 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
             return out, jac
         warnings.warn(f"jacobian: method 'flow' cannot stand for this scene (variant {mi.variant()}, integrator "
                       f"{integ.class_name()}, film rfilter {s.film().rfilter().class_name()}: it needs an RGB variant, "
-                      "a ray-sampling integrator and a box film rfilter); using 'ad', whose edge term has no shadow "
-                      "edges and traces only some shapes (docs/edges.md)", stacklevel=2)
+                      "a ray-sampling integrator and a box film rfilter: thinlens.camera.with_box_film(scene) renders a "
+                      "Mitsuba rfilter in the sensor on a box film, as fit() does); using 'ad', whose edge term has no "
+                      "shadow edges and traces only some shapes (docs/edges.md)", stacklevel=2)
     if not backend.is_ad_variant():
         raise ValueError(f"jacobian(method='ad'): needs an AD variant (llvm_ad_rgb, cuda_ad_rgb), not {mi.variant()!r}")
     trace = ad_trace(scene, integ)
