@@ -111,6 +111,12 @@ def with_sensor(scene, sensor) -> "mi.Scene":
     return mi.load_dict(d)
 
 
+def has_instances(scene) -> bool:
+    """Whether the scene holds shape-group instances, which Mitsuba 3.9 cannot host in a new scene: its
+    loader fails on a loaded instance (:func:`with_sensor` then raises)."""
+    return any(sh.class_name() == "Instance" for sh in scene.shapes())
+
+
 def camera_dict(scene, kind: str = "dr_thinlens", *, focus_dist=None, defocus_angle=None, film=None,
                 sampler=None) -> dict:
     """A sensor dict with the pose, fov, clip planes, film, sampler and lens of the scene's dr_thinlens.
@@ -206,13 +212,11 @@ def with_box_film(scene):
     if film.class_name() != "HDRFilm" or (rf.class_name() == "BoxFilter" and rf.radius() <= 0.5 + 1e-6):
         return scene
     spec = _filters.rfilter_spec(rf)
-    if spec is None or not s.pixel_filter.is_identity or tuple(film.crop_size()) != tuple(film.size()):
+    if (spec is None or not s.pixel_filter.is_identity or tuple(film.crop_size()) != tuple(film.size())
+            or has_instances(scene)):
         return scene
     w, h = (int(v) for v in film.size())
     d = camera_dict(scene, film={"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"},
                                  **pixel_format(film)})
     d["pixel_filter"] = _filters.parse(spec).spec
-    try:
-        return with_sensor(scene, d)
-    except RuntimeError:  # Mitsuba 3.9 cannot host a loaded shape-group instance in a new scene
-        return scene
+    return with_sensor(scene, d)

@@ -20,8 +20,6 @@ image changes no estimate's expectation.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import mitsuba as mi
 
 from .camera import printed, sensor_of
@@ -31,14 +29,6 @@ PATH_LIKE = ("PRBIntegrator", "PathProjectiveIntegrator")
 #: Mitsuba integrators (``class_name()``, or the Python class's name) whose volumetric loop Dr.Jit 1.5
 #: cannot differentiate symbolically.
 VOLUMETRIC = ("VolumetricPathIntegrator", "VolpathMisIntegratorImpl", "PRBVolpathIntegrator")
-
-
-@dataclass(frozen=True)
-class ADTrace:
-    """What ``jacobian(method="ad")`` traces: ``integrator``, and ``note``, what stands in for the scene's
-    own (empty where it is the scene's own)."""
-    integrator: object
-    note: str = ""
 
 
 def integrator_name(integ) -> str:
@@ -51,7 +41,9 @@ def _setting(integ, name, default):
     if hasattr(integ, name) and not callable(getattr(integ, name)):
         return getattr(integ, name)
     value = printed(integ, name)
-    return default if value is None else type(default)(value) if not isinstance(default, bool) else value == "true"
+    if value is None:
+        return default
+    return value == "true" if isinstance(default, bool) else type(default)(value)
 
 
 def has_media(scene) -> bool:
@@ -67,13 +59,13 @@ def _path_like(integ) -> object:
                          "hide_emitters": bool(_setting(integ, "hide_emitters", False))})
 
 
-def ad_trace(scene, integ) -> ADTrace | None:
-    """What the AD Jacobian traces for the scene's integrator ``integ`` (the module's table), or None."""
+def ad_trace(scene, integ):
+    """The integrator the AD Jacobian traces for the scene's integrator ``integ`` (the module's table), or None."""
     name = integrator_name(integ)
     if name in VOLUMETRIC:
-        return None if has_media(scene) else ADTrace(_path_like(integ), note=f"path for {name} (no medium)")
+        return None if has_media(scene) else _path_like(integ)
     if name in PATH_LIKE:
-        return ADTrace(_path_like(integ), note=f"path for {name} (it detaches the camera ray)")
+        return _path_like(integ)
     if isinstance(integ, mi.ad.integrators.common.ADIntegrator):
         return None
-    return ADTrace(integ)
+    return integ

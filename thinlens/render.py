@@ -151,21 +151,21 @@ def load_scene(path_or_dict, *, focus_dist=None, defocus_angle=None, aperture=No
     if first.get_medium() is not None:
         sensor_dict["medium"] = first.get_medium()
 
+    if camera.has_instances(scene) and not isinstance(path_or_dict, mi.Scene):
+        return _load_with_sensor(path_or_dict, xml_params, sensor_dict)  # loaded again, the sensor replaced
     try:
         return camera.with_sensor(scene, sensor_dict)
     except Exception as e:
-        if not any(sh.class_name() == "Instance" for sh in scene.shapes()) or isinstance(path_or_dict, mi.Scene):
-            raise ValueError(f"scene cannot take the dr_thinlens sensor: {_first_line(e)}") from None
-    # Mitsuba 3.9 cannot host a loaded shape-group instance in a new scene: the scene is loaded again from its
-    # source with the sensor replaced there
-    return _load_with_sensor(path_or_dict, xml_params, sensor_dict)
+        raise ValueError(f"scene cannot take the dr_thinlens sensor: {_first_line(e)}") from None
 
 
 def _load_with_sensor(path_or_dict, xml_params, sensor_dict) -> mi.Scene:
     """The scene of a dict or XML file loaded with ``sensor_dict`` in place of its first sensor."""
     if isinstance(path_or_dict, dict):
-        key = next(k for k, v in path_or_dict.items() if isinstance(v, mi.Sensor) or
-                   (isinstance(v, dict) and v.get("type") in _SENSORS))
+        key = next((k for k, v in path_or_dict.items() if isinstance(v, mi.Sensor) or
+                    (isinstance(v, dict) and v.get("type") in _SENSORS)), None)
+        if key is None:
+            raise ValueError("scene dict: no sensor among its top-level entries for dr_thinlens to replace")
         return mi.load_dict({**path_or_dict, key: sensor_dict})
     parser, variant = mi.parser, mi.variant()
     config = parser.ParserConfig(variant)
@@ -176,12 +176,14 @@ def _load_with_sensor(path_or_dict, xml_params, sensor_dict) -> mi.Scene:
         state = parser.parse_file(config, str(path_or_dict), **{k: str(v) for k, v in xml_params.items()})
         props = next(n for n in state.nodes if n.type == mi.ObjectType.Sensor).props
         props.set_plugin_name("dr_thinlens")
-        for k in ("aperture_radius", "focus_distance", "fov", "fov_axis", "focal_length", "to_world"):
+        values = {k: sensor_dict[k] for k in ("focus_dist", "defocus_angle", "aperture", "pixel_filter", "fov",
+                                              "fov_axis", "near_clip", "far_clip", "to_world", "shutter_open",
+                                              "shutter_close")}
+        for k in ("aperture_radius", "focus_distance", "focal_length", *values):  # the built-in's, and ours anew
             if k in props:
                 del props[k]
-        for k in ("focus_dist", "defocus_angle", "aperture", "pixel_filter", "fov", "fov_axis", "near_clip",
-                  "far_clip", "to_world", "shutter_open", "shutter_close"):
-            props[k] = sensor_dict[k]
+        for k, v in values.items():
+            props[k] = v
         parser.transform_all(config, state)
         return parser.instantiate(config, state)
     finally:
@@ -467,12 +469,12 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
                       "shadow edges and traces only some shapes (docs/edges.md)", stacklevel=2)
     if not backend.is_ad_variant():
         raise ValueError(f"jacobian(method='ad'): needs an AD variant (llvm_ad_rgb, cuda_ad_rgb), not {mi.variant()!r}")
-    trace = ad_trace(scene, integ)
-    if trace is None:
+    traced = ad_trace(scene, integ)
+    if traced is None:
         raise ValueError(f"integrator {integrator_name(integ)}: jacobian(method='ad') has no integrator to trace for it "
                          "(thinlens.integrators: it detaches the camera ray, or Dr.Jit cannot differentiate its media); "
                          "use method='flow'")
-    return _ad_jacobian(scene, s, trace.integrator, spp, seed, focus_dist, defocus_angle, edges, edge_spp)
+    return _ad_jacobian(scene, s, traced, spp, seed, focus_dist, defocus_angle, edges, edge_spp)
 
 
 def _ad_jacobian(scene, s, integ, spp, seed, focus_dist, defocus_angle, edges, edge_spp):

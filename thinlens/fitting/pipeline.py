@@ -86,8 +86,8 @@ def fit(scene, target, *, init=None, spp=None, precision=None, max_spp=None, sol
     else:
         scene = with_target_filter(scene, target_filter)
     result, _ = _fit(scene, target, init, config, **kw)
-    pf = sensor_of(scene).pixel_filter
-    result.target_filter = None if pf.is_identity else pf.spec
+    pf = sensor_of(scene).pixel_filter  # the given filter's spec, or the film's own where it was moved to the sensor
+    result.target_filter = pf.spec if target_filter is not None or not pf.is_identity else None
     return result
 
 
