@@ -277,6 +277,69 @@ def test_gains_of_one_render_and_of_a_pair():
     assert np.all(ls_one / [1.1, 0.9, 1.0] < 1 - 0.04), ls_one
 
 
+
+def test_the_lens_derivatives_with_the_exposure_profiled_out():
+    """profile_gain: the derivatives of the residual w (g(θ) I(θ) - T) with g refitted at each θ (gains).
+
+    Checked against central differences of that residual for a linear model I(θ) = B + θ D under noise
+    weights, at a zero-residual target (the formula's only approximation drops a term times the residual).
+    A derivative that only changes the level (D = I) is taken out whole; one that moves light about inside
+    the mask (sum w I D = 0) is kept whole."""
+    from thinlens.fitting import gains
+    from thinlens.fitting.level import profile_gain
+    rng = np.random.default_rng(3)
+    B = rng.random((20, 24, 3)) + 0.5
+    D = rng.standard_normal((20, 24, 3, 2))
+    w = rng.random((20, 24, 1)) + 0.2
+    w[:3] = 0.0
+    theta = np.array([0.1, -0.2])
+    image = lambda th: B + D @ th  # noqa: E731
+    target = 1.3 * image(theta)
+    g = gains(image(theta), target, w)
+    h = 1e-5
+    for pair in (True, False):  # a pair's gain (least squares) and one render's (a ratio of sums)
+        gain = (lambda im: gains(np.stack([im, im]), target, w)) if pair else (lambda im: gains(im, target, w))
+        resid = lambda th: w * (gain(image(th)) * image(th) - target)  # noqa: E731
+        fd = np.stack([(resid(theta + h * e) - resid(theta - h * e)) / (2 * h) for e in np.eye(2)], axis=-1)
+        prof_p = profile_gain(w[..., None] * g[:, None] * D, g * image(theta), w, pair=pair)
+        assert np.allclose(prof_p, fd, rtol=1e-6, atol=1e-8), (pair, np.abs(prof_p - fd).max())
+    prof = profile_gain(w[..., None] * g[:, None] * D, g * image(theta), w)
+    assert np.allclose(profile_gain(prof, g * image(theta), w), prof)  # what is left has no level in it
+    level = (w * g * image(theta))[..., None] * np.array([1.0, 2.0])  # dI/dθ ∝ I: the gain absorbs all of it
+    assert np.allclose(profile_gain(level, g * image(theta), w), 0.0, atol=1e-12)
+    moves = D - (np.einsum("hwc,hwck->ck", w * B, D) / np.sum(w * B * B, axis=(0, 1))[:, None]) * B[..., None]
+    assert np.allclose(profile_gain(w[..., None] * moves, B, w), w[..., None] * moves)
+
+
+def slit_scene(width=48, height=32, spp=32):
+    """Sky seen through a vertical slit between two black occluders at depths 4 and 6 (``direct``)."""
+    black = {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}}
+    T = mi.ScalarTransform4f
+    return tl.load_scene({
+        "type": "scene", "integrator": {"type": "direct"},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[0, 0, 0], target=[0, 0, 1], up=[0, 1, 0]),
+                   "sampler": {"type": "independent", "sample_count": spp},
+                   "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"}}},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        "near": {"type": "rectangle", "to_world": T().translate([-1.2, 0, 4]) @ T().scale([1.2, 2, 1]), "bsdf": black},
+        "far": {"type": "rectangle", "to_world": T().translate([2.0, 0, 6]) @ T().scale([2, 3, 1]), "bsdf": black}})
+
+
+def test_a_fitted_exposure_leaves_the_lens_no_better_determined_than_a_fixed_one():
+    """Where defocus changes how much light the image holds (sky through a slit: a wider aperture lets in
+    more), the fitted gain absorbs that change, and only the slit's profile is left to tell the angle.
+
+    Fitting the exposure can only lose information on the lens. At 128 spp, seeds 0-3, the angle's stderr
+    with exposure="fit" was 4.1-13x the fixed exposure's (0.93-1.33x when the gain's own derivative was
+    left out of the covariance and Newton's matrix, the angle then 2.1-11.5 of those stderrs off)."""
+    scene = slit_scene()
+    target = builtin_target(scene, 5.0, 8.0, spp=4096)
+    kw = dict(init=(5.3, 12.8), spp=128, max_spp=128, progress=False, seed=0)
+    fitted, fixed = (tl.fit(scene, target, exposure=e, **kw) for e in ("fit", "fixed"))
+    assert fitted.defocus_angle_stderr > 2 * fixed.defocus_angle_stderr, (fitted.summary(), fixed.summary())
+    assert abs(fixed.defocus_angle - 8.0) < 3 * fixed.defocus_angle_stderr, fixed.summary()
+
 def test_exposure_is_a_nuisance_parameter_unless_fixed(example):
     """A target 10% brighter than the scene's renders (another renderer's exposure, a photo).
 

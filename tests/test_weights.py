@@ -142,3 +142,13 @@ def test_the_weights_settings_are_checked_when_made(kw, word):
     from thinlens.fitting.config import FitConfig
     with pytest.raises(ValueError, match=word):
         FitConfig(**kw)
+
+
+def test_the_gap_threshold_is_students_t_of_the_clusters():
+    """t_threshold: Student's t quantile at a normal's tail beyond z (scipy.stats.t.ppf(norm.cdf(3), dof): 4.52997
+    at 7 degrees of freedom, 3.84994 at 11, 3.16768 at 47, 3.02528 at 299); it tends to z itself."""
+    from thinlens.fitting.uncertainty import cluster_count, t_threshold
+    for dof, exact in ((7, 4.52997), (11, 3.84994), (47, 3.16768), (299, 3.02528)):
+        assert t_threshold(3.0, dof) == pytest.approx(exact, rel=1e-3)
+    assert t_threshold(3.0, 1e9) == pytest.approx(3.0)
+    assert cluster_count((24, 32, 3)) == 12 and cluster_count((48, 64)) == 48 and cluster_count((50, 65)) == 63

@@ -81,7 +81,9 @@ class FitConfig:
     lights: up to 80x less variance); another renderer's image leans on the
     pixels the renders find quiet, and its departures there. The final pair
     gives the flat estimate too: where the two differ by more than
-    ``weights_gap`` standard errors of their gap, the flat one is reported,
+    ``weights_gap`` standard errors of their gap (that normal tail's
+    Student-t quantile for the pixel clusters' count less one: 3.85 at
+    32x24, 3.17 at 64x48), the flat one is reported,
     its covariance widened by the gap, with a ``misfit:`` warning.
 
     With ``target_filter="estimate"`` (:mod:`thinlens.fitting.target_blur`):

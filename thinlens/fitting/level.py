@@ -28,6 +28,29 @@ def gains(imgs, target, weight, xp=np):
     return xp.where(ok & (num > 0), num / xp.where(ok, den, 1.0), 1.0)
 
 
+
+def profile_gain(jac, image, weight, pair=True, xp=np):
+    """The lens derivatives ``jac`` (H, W, C, K) of the residual with the exposure profiled out: each
+    channel's gain moves with the lens, so the residual g(θ) I(θ) - T changes by g J + I dg/dθ.
+
+    ``jac``: the weighted derivatives w g ∂I/∂θ; ``image`` (H, W, C): the render with its gain applied
+    (a pair's mean); ``weight`` (H, W, 1); ``pair``: the gain is a pair's (:func:`gains`' least squares,
+    sum(w I (g I - T)) = 0) or one render's (its ratio of sums, sum(w (g I - T)) = 0). To first order
+    dg/dθ · I = -c w I, with c = sum(a jac) / sum(a w I) per channel and column (a = I, or 1): the
+    returned ``jac - c w I`` is what the lens changes that the gain cannot. Where defocus only moves
+    light about inside the mask, c ~ 0; where it changes how much light the mask sees (a gap, an occluder
+    at the frame's edge, light leaving the frame), the unprojected J credits the lens with the change in
+    level that the gain absorbs, and the lens looks better determined than it is. A channel without
+    signal is left as it is. ``xp``: numpy, or jax.numpy inside the objectives.
+    """
+    I = xp.asarray(image, dtype=xp.float64)
+    a = I if pair else xp.ones_like(I)
+    den = xp.sum(weight * a * I, axis=(0, 1))  # (C,)
+    num = xp.einsum("hwc,hwck->ck", a, jac)
+    c = xp.where(den[:, None] > 0, num / xp.where(den > 0, den, 1.0)[:, None], 0.0)
+    return jac - (weight * I)[..., None] * c[None, None]
+
+
 @dataclass
 class Level:
     scene: object

@@ -11,7 +11,7 @@ import optimistix as optx
 from .. import bridge
 from .config import SOLVERS
 from .coords import _to_lens
-from .level import gains
+from .level import gains, profile_gain
 from .uncertainty import _cap
 
 
@@ -64,11 +64,12 @@ def _estimating():
 
     With the exposure fitted, the renders and Jacobians are scaled by the
     pair's per-channel gain (:func:`gains`) before all this: the root is then
-    that of the joint problem in lens and gain. A leaves out the gain's own
-    derivative; the lens directions are nearly orthogonal to the gain's
-    (defocus conserves light: projecting the gain out of J raises the lens
-    standard errors by 0.02-1.9% on the examples, ``scripts/experiments/target_mismatch.py``), so
-    Newton's convergence and the covariance barely notice.
+    that of the joint problem in lens and gain. A takes in the gain's own
+    derivative (:func:`thinlens.fitting.level.profile_gain`, as the covariance
+    does): where defocus changes how much light the mask sees, the lens
+    directions share the gain's, and without it A would overstate the
+    curvature along them and Newton would stop short of the root. g keeps the
+    unprojected J: with it, the pair's noise variance has no part in g.
     """
 
     def parts(z, args):
@@ -84,6 +85,9 @@ def _estimating():
         Jz = jnp.einsum("ihwck,kl->ihwcl", jnp.clip(jacs, -cap, cap), dl)
         r = (imgs - target[None]) * weight[None]
         g = (jnp.einsum("hwck,hwc->k", Jz[1], r[0]) + jnp.einsum("hwck,hwc->k", Jz[0], r[1])) * k
+        # Newton's matrix with the gain's own derivative (g keeps J: its root is unbiased)
+        mean = 0.5 * (imgs[0] + imgs[1])
+        Jz = [jnp.where(fit_gain, profile_gain(Jz[i], mean, weight, xp=jnp), Jz[i]) for i in (0, 1)]
         A = jnp.einsum("hwck,hwcl->kl", Jz[0], Jz[1]) * k
         lam, vec = jnp.linalg.eigh(A + A.T)
         return g, (vec * jnp.maximum(lam, 0.0)) @ vec.T

@@ -7,7 +7,7 @@ import mitsuba as mi
 import numpy as np
 
 from .diagnostics import blur_columns, blur_step, shape_misfit
-from .level import Level
+from .level import Level, profile_gain
 from .uncertainty import _pair_arrays, covariance_of_pair, monte_carlo_covariance, pair_variance
 
 
@@ -44,8 +44,9 @@ class Run:
         if self.last is None or self.last[0] != "pair" or self.last[3] is None:
             return None
         if self._last_arrays is None or self._last_arrays[0] is not level:
+            gain = level.gain(self.last[2]) if level.fit_gain else None
             self._last_arrays = (level, _pair_arrays(self.last[3], self.last[2], level.target, level.weight,
-                                                     gain=level.gain(self.last[2])))
+                                                     gain=gain))
             self._last_blur = None
         return self._last_arrays[1]
 
@@ -60,7 +61,10 @@ class Run:
             return None
         if self._last_blur is None:
             imgs = self.pair_images(level)
-            self._last_blur = (*blur_columns(arrays[0], arrays[1], imgs[0], imgs[1], level.weight), *arrays[2:])
+            cols = blur_columns(arrays[0], arrays[1], imgs[0], imgs[1], level.weight)
+            if level.fit_gain:  # the blur's column profiled as the lens' are (_pair_arrays)
+                cols = tuple(profile_gain(c, 0.5 * (imgs[0] + imgs[1]), level.weight) for c in cols)
+            self._last_blur = (*cols, *arrays[2:])
         return self._last_blur
 
     def lens_step(self, at) -> np.ndarray:

@@ -15,7 +15,7 @@ from .choice import choose, revise
 from .config import FitConfig
 from .coords import Coords
 from .diagnostics import _blur_warning
-from .level import Level
+from .level import Level, profile_gain
 from .objectives import _estimating, _loss_corrected, _loss_plain, _residual_single
 from .ranking import decide
 from .result import PARAMS
@@ -24,7 +24,7 @@ from .search import global_search
 from .solve import _dist, moved_less_than, solve
 from .stopping import within_noise
 from .twins import twins
-from .uncertainty import covariance, covariance_of_pair, weighting_gap
+from .uncertainty import cluster_count, covariance, covariance_of_pair, t_threshold, weighting_gap
 from .weights import noise_weights
 
 
@@ -433,9 +433,12 @@ def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) 
         img = renderer.render(lens[0], lens[1], _seeds(seed, 51), spp)
         run.renders += 3
         gain = full.gain(img)
-        jac, jac2 = (j.astype(np.float64) * gain[:, None] for j in (jac, jac2))
-        cov = covariance(jac, full.residual(img), full.weight, jac2)
-        gram = np.einsum("hwck,hwcl->kl", jac * full.weight[..., None], jac2 * full.weight[..., None])
+        # weighted as the residual is, and with the exposure fitted the profiled residual's (_pair_arrays)
+        jac, jac2 = (j.astype(np.float64) * (full.weight[..., None] * gain[:, None]) for j in (jac, jac2))
+        if full.fit_gain:
+            jac, jac2 = (profile_gain(j, img * gain, full.weight, pair=False) for j in (jac, jac2))
+        cov = covariance(jac, full.residual(img), np.ones_like(full.weight), jac2)
+        gram = np.einsum("hwck,hwcl->kl", jac, jac2)
         gram = 0.5 * (gram + gram.T)
     se = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.array([np.inf, np.inf])
     blur_z = _blur_warning(run, full, p.warnings, p.config.blur_z) if paired else None  # needs the final pair
@@ -450,7 +453,8 @@ def _weighting(full, lens, cov, gram, p: _Problem, run):
     Both are one-step estimates from the same renders (the flat one a Newton
     step of the flat estimating equation from the weighted estimate). Where
     they differ by more than ``FitConfig.weights_gap`` standard errors of
-    their gap (:func:`weighting_gap`), the target departs from the scene's
+    their gap (:func:`weighting_gap`; as a normal's tail, against Student's t
+    of the pixel clusters' degrees of freedom, :func:`t_threshold`), the target departs from the scene's
     renders beyond their noise, and which pixels the fit trusts moves the
     estimate: the flat estimate is reported, its covariance widened by the
     gap's outer product, with a warning. With ``FitConfig.noise_weights``
@@ -466,7 +470,9 @@ def _weighting(full, lens, cov, gram, p: _Problem, run):
     with np.errstate(all="ignore"):
         z = np.abs(gap) / np.sqrt(np.diag(gap_cov))
     gap_z = float(np.nanmax(z)) if np.any(np.isfinite(z)) else None
-    if gap_z is not None and gap_z > p.config.weights_gap and np.all(lens_f > 0):
+    # the gap's variance is from the pixel clusters' spread: Student's t with G - 1 degrees of freedom
+    beyond = t_threshold(p.config.weights_gap, max(cluster_count(fa[0].shape) - 1, 1))
+    if gap_z is not None and gap_z > beyond and np.all(lens_f > 0):
         cov_f, gram_f = covariance_of_pair(*fa, step=step + gap, jackknife=run.jackknife)
         p.warnings.append(f"misfit: the estimate depends on which pixels the fit trusts beyond noise (every pixel "
                           f"alike minus noise-weighted: focus_dist {gap[0]:+.3g}, defocus_angle {gap[1]:+.3g}, "

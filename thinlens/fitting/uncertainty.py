@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .level import profile_gain
+
 #: Pixel blocks for the cluster-robust covariance (pixel filters correlate neighbours).
 CLUSTER = 8
 
@@ -59,13 +61,18 @@ def _cap(jacs) -> np.ndarray:
 def _pair_arrays(jacs, imgs, target, weight, gain=None):
     """(J_a, J_b, r_a, r_b) of a pair evaluation, float64, masked; the Jacobians clipped (see CAP).
 
-    ``gain`` (C,): the exposure (:func:`gains`), applied to renders and Jacobians (None: 1).
+    ``gain`` (C,): the fitted exposure (:func:`gains`), applied to renders and Jacobians, whose
+    columns are then the profiled residual's (:func:`profile_gain`, about the pair's mean render);
+    None: the exposure fixed.
     """
     w = weight[None, ..., None] if gain is None else (weight[..., None] * np.asarray(gain)[:, None])[None]
     J = np.multiply(np.asarray(jacs)[:2], w, dtype=np.float64)
     cap = _cap(J)
     np.clip(J, -cap, cap, out=J)
     r = np.multiply(np.asarray(imgs)[:2], 1.0 if gain is None else np.asarray(gain), dtype=np.float64)
+    if gain is not None:
+        mean = 0.5 * (r[0] + r[1])
+        J = np.stack([profile_gain(j, mean, weight) for j in J])
     r -= target[None]
     r *= weight[None]
     return J[0], J[1], r[0], r[1]
@@ -166,6 +173,25 @@ def weighting_gap(flat, weighted, step):
     gap = d.sum(axis=0)
     d = d - d.mean(axis=0)
     return gap, len(d) / max(len(d) - 1, 1) * (d.T @ d)
+
+
+def cluster_count(shape) -> int:
+    """How many CLUSTER x CLUSTER pixel blocks (edge blocks partial) an image of ``shape`` (H, W, ...) has."""
+    return -(-shape[0] // CLUSTER) * -(-shape[1] // CLUSTER)
+
+
+def t_threshold(z: float, dof: float) -> float:
+    """The Student-t quantile with ``dof`` degrees of freedom at the tail probability a normal has beyond ``z``.
+
+    A statistic over its cluster-estimated standard error has about G - 1 degrees of freedom for G clusters
+    (12 at 32x24): against ``z`` itself its false alarms grow (4.4x at 3 standard errors and 12 clusters).
+    The Cornish-Fisher expansion to 1/dof^4: 4.528 against the exact 4.530 at 7 degrees of freedom and
+    z = 3, 3.8497 against 3.8499 at 11, equal to 4 digits from 20 on.
+    """
+    v = float(dof)
+    return float(z + (z ** 3 + z) / (4 * v) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * v ** 2)
+                 + (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / (384 * v ** 3)
+                 + (79 * z ** 9 + 776 * z ** 7 + 1482 * z ** 5 - 1920 * z ** 3 - 945 * z) / (92160 * v ** 4))
 
 
 def monte_carlo_covariance(Ja, Jb, ra, rb):
