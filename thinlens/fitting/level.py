@@ -28,7 +28,6 @@ def gains(imgs, target, weight, xp=np):
     return xp.where(ok & (num > 0), num / xp.where(ok, den, 1.0), 1.0)
 
 
-
 def profile_gain(jac, image, weight, pair=True, xp=np):
     """The lens derivatives ``jac`` (H, W, C, K) of the residual with the exposure profiled out: each
     channel's gain moves with the lens, so the residual g(θ) I(θ) - T changes by g J + I dg/dθ.
