@@ -311,29 +311,16 @@ def test_the_lens_derivatives_with_the_exposure_profiled_out():
     assert np.allclose(profile_gain(w[..., None] * moves, B, w), w[..., None] * moves)
 
 
-def slit_scene(width=48, height=32, spp=32):
-    """Sky seen through a vertical slit between two black occluders at depths 4 and 6 (``direct``)."""
-    black = {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}}
-    T = mi.ScalarTransform4f
-    return tl.load_scene({
-        "type": "scene", "integrator": {"type": "direct"},
-        "sensor": {"type": "perspective", "fov": 40,
-                   "to_world": T().look_at(origin=[0, 0, 0], target=[0, 0, 1], up=[0, 1, 0]),
-                   "sampler": {"type": "independent", "sample_count": spp},
-                   "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"}}},
-        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
-        "near": {"type": "rectangle", "to_world": T().translate([-1.2, 0, 4]) @ T().scale([1.2, 2, 1]), "bsdf": black},
-        "far": {"type": "rectangle", "to_world": T().translate([2.0, 0, 6]) @ T().scale([2, 3, 1]), "bsdf": black}})
-
-
 def test_a_fitted_exposure_leaves_the_lens_no_better_determined_than_a_fixed_one():
     """Where defocus changes how much light the image holds (sky through a slit: a wider aperture lets in
     more), the fitted gain absorbs that change, and only the slit's profile is left to tell the angle.
 
     Fitting the exposure can only lose information on the lens. At 128 spp, seeds 0-3, the angle's stderr
     with exposure="fit" was 4.1-13x the fixed exposure's (0.93-1.33x when the gain's own derivative was
-    left out of the covariance and Newton's matrix, the angle then 2.1-11.5 of those stderrs off)."""
-    scene = slit_scene()
+    left out of the covariance and Newton's matrix, the angle then 2.1-11.5 of those stderrs off;
+    scripts/experiments/slit_exposure.py)."""
+    from thinlens import suite
+    scene = tl.load_scene(suite.slit(48, 32, 32))
     target = builtin_target(scene, 5.0, 8.0, spp=4096)
     kw = dict(init=(5.3, 12.8), spp=128, max_spp=128, progress=False, seed=0)
     fitted, fixed = (tl.fit(scene, target, exposure=e, **kw) for e in ("fit", "fixed"))

@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 import thinlens as tl  # noqa: E402
 from thinlens.benchmarks import JACOBIAN_SCENES, builtin_target, jacobian_scene  # noqa: E402
 from thinlens.fitting.level import gains  # noqa: E402
-from thinlens.fitting.uncertainty import _cap, _pair_arrays, covariance_of_pair  # noqa: E402
+from thinlens.fitting.uncertainty import _pair_arrays, covariance_of_pair  # noqa: E402
 
 
 def ratios(name, seeds):
@@ -34,10 +34,8 @@ def ratios(name, seeds):
         imgs, jacs = np.stack([p[0] for p in pair]), np.stack([p[1] for p in pair])
         g = gains(imgs.astype(np.float64), target, weight)
         profiled = covariance_of_pair(*_pair_arrays(jacs, imgs, target, weight, gain=g))[0]
-        J = jacs * (weight[..., None] * g[:, None])[None]
-        J = np.clip(J, -_cap(J), _cap(J))
-        r = imgs * g - target
-        plain = covariance_of_pair(J[0], J[1], r[0], r[1])[0]
+        # the gain applied by hand, as the fixed exposure's arrays: not profiled
+        plain = covariance_of_pair(*_pair_arrays(jacs * g[:, None], imgs * g, target, weight))[0]
         out.append(np.sqrt(np.diag(profiled) / np.diag(plain)))
     return np.array(out)
 
