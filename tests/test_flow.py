@@ -38,15 +38,19 @@ def _stats(j_proj, fd_proj):
     return z, scale, scale_se
 
 
-def _compare(sc, lens, *, method="flow", edges=True, fd_renders=None):
+def _compare(sc, lens, *, method="flow", edges=True, fd_renders=None, pairs=None):
     f, a = lens
     if fd_renders is None:
         twin = C.builtin_twin(sc)
         fd = [V.fd_jacobian(twin, f, a, spp=FD_SPP, seed=s, steps=(STEPS[0] * f, STEPS[1] * a)) for s in range(SEEDS)]
     else:
         fd = [fd_renders(s) for s in range(SEEDS)]
-    js = [tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=SPP, seed=100 + s, method=method, edges=edges)[1]
-          for s in range(SEEDS)]
+    if pairs is None:
+        js = [tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=SPP, seed=100 + s, method=method, edges=edges)[1]
+              for s in range(SEEDS)]
+    else:
+        sensor = C.set_lens(sc, focus_dist=f, defocus_angle=a)
+        js = [F.flow_jacobian(sc, sensor, sc.integrator(), SPP, 100 + s, pairs=pairs)[1] for s in range(SEEDS)]
     assert all(np.all(np.isfinite(j)) for j in js)
     return _stats(np.array([V.block_sums(j) for j in js]), np.array([V.block_sums(d) for d in fd]))
 
@@ -127,6 +131,48 @@ def test_pixel_filter():
     sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=SPP,
                        focus_dist=lens[0], defocus_angle=lens[1], pixel_filter="blackman-harris:1.5")
     _check("spheres, blackman-harris:1.5", *_compare(sc, lens, fd_renders=_self_fd(sc, lens)))
+
+
+@pytest.mark.parametrize("pairs", ["pivot", "border"])
+def test_either_pair_alone(pairs):
+    """focus_dist's film motion through either pair alone, on the spheres example, whose pixels see
+    points in front of the focal plane (pivot rate g = z / (z - f) < 0) and beyond it (g > 1): each pair is
+    unbiased by itself (the default picks one per pixel by a pilot's variance)."""
+    lens = (6.5, 3.0)
+    sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=SPP, focus_dist=lens[0], defocus_angle=lens[1])
+    g = np.array(F.pivot_rates(sc, C.set_lens(sc, focus_dist=lens[0], defocus_angle=lens[1])))
+    g = g[np.isfinite(g)]
+    assert (g < 0).sum() > 50 and (g > 1).sum() > 50, ((g < 0).sum(), (g > 1).sum())
+    _check(f"spheres, {pairs} pair", *_compare(sc, lens, pairs=pairs))
+
+
+def test_lens_domain_and_its_chords():
+    """The unit disk ∩ a box: its area against Monte Carlo and closed forms, and the chord pair's boundary
+    estimator of ∮_∂O b·n dl = 2 |O| (the divergence of b is 2). Tolerances: 4 standard errors of the
+    estimates (2^20 points; 2^16 chords per box)."""
+    import drjit as dr
+    rng = np.random.default_rng(3)
+    boxes = [(-2, 2, -2, 2), (0, 2, -2, 2), (-0.3, 0.2, -0.1, 0.4), (0.5, 3, 0.5, 3), (-1.5, -0.6, -0.2, 0.9)]
+    boxes += [tuple(np.sort(rng.uniform(-1.3, 1.3, 2)).tolist() + np.sort(rng.uniform(-1.3, 1.3, 2)).tolist())
+              for _ in range(6)]
+    pts = rng.uniform(-1, 1, (1 << 20, 2))
+    disk = (pts ** 2).sum(1) <= 1
+    closed = {0: np.pi, 1: np.pi / 2, 2: 0.5 * 0.5}
+    n = 1 << 16
+    for k, (x0, x1, y0, y1) in enumerate(boxes):
+        inside = disk & (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
+        mc, mc_se = 4 * inside.mean(), 4 * inside.std() / np.sqrt(len(pts))
+        if mc == 0:
+            continue
+        area = F.lens_domain(*(mi.Float(v) for v in (x0, x1, y0, y1)))[2][0]
+        assert abs(area - closed.get(k, mc)) <= (1e-5 if k in closed else 4 * mc_se), (k, area, mc)
+        bx = [mi.Float(np.full(n, v, np.float32)) for v in (x0, x1, y0, y1)]
+        across_x = mi.Bool((np.arange(n) & 1) == 0)
+        ends, _ = F.chord_pair(*bx, across_x, mi.Float(rng.uniform(0, 1, n).astype(np.float32)))
+        est = sum(np.array(bn * inv_p, np.float64) for _, bn, inv_p in ends) / 2
+        for b, _, _ in ends:  # on the disk's rim, or inside it on the box
+            assert np.all(np.array(dr.squared_norm(b)) <= 1 + 1e-5)
+        assert abs(est.mean() - area) <= 4 * est.std() / np.sqrt(n) + 1e-6, (k, est.mean(), area)
 
 
 @pytest.mark.parametrize("spec", ["box:2", "tent:1", "gaussian:0.5", "blurred-box:0.3", "mitchell", "lanczos:3"])

@@ -26,6 +26,18 @@ integrates against. Another pixel filter k (``dr_thinlens`` ``pixel_filter``)
 spreads that gradient over its support: the pair is then the points at ±a from
 the centre, a drawn from |k'| on (0, radius] (:func:`gradient_table`), and the
 other coordinate is drawn from k itself.
+
+focus_dist has a second estimator (box filter): about the sample's own ray's point
+at its pixel's depth z (the pivot, which the flow holds fixed), the lens domain O
+of rays through it that stay in the pixel has the unit disk's rim moving at rate
+1/f and the pixel box at rate g/f, g = z/(z − f); a chord of O gives two rays
+through the pivot (:func:`chord_pair`), and
+
+    f ∂I_p/∂f = E[g (1/|O|) Σ_k (L(b_k) − L) b_k·n / p(b_k)] + (1 − g) 2 (Ī_p^rim − Ī_p)
+
+Where blur is large its two rays meet at the scene point the sample sees, where
+the border pair's straddle the sharp scene a pixel apart. Per pixel the pair of
+lower variance is taken, by a pilot of each (docs/jacobian.md §3).
 """
 from __future__ import annotations
 
@@ -42,6 +54,22 @@ from .sensor import _matrix, _scalar
 MAX_LANES = 1 << 22
 
 _DEG = math.pi / 180.0
+
+
+#: The largest |box rate| of a pivot pair; pixels beyond it (near the focal plane) take the border pair.
+PIVOT_MAX_RATE = 2.0
+
+#: A pixel's pair is chosen by two pilot passes of spp / PILOT_SHARE samples each (the cost: 2 / PILOT_SHARE).
+PILOT_SHARE = 16
+#: The pilot's variances are averaged over PILOT_SMOOTH x PILOT_SMOOTH pixels, and the pivot pair is taken
+#: where its variance is under the border pair's by a factor PILOT_MARGIN: a pilot of few samples
+#: underestimates a heavy-tailed variance (on a glossy path-traced scene a margin of 1 chose worse than
+#: the border pair everywhere; docs/jacobian.md §3).
+PILOT_SMOOTH = 5
+PILOT_MARGIN = 2.0
+
+#: The pairs flow_jacobian can take for focus_dist's film motion.
+PAIRS = ("chosen", "border", "pivot")
 
 
 #: Entries of the inverse-CDF table of a filter's gradient |k'| on (0, radius], and the cells it is built on.
@@ -135,10 +163,126 @@ def _border_offsets(sensor, grad, xi):
     return a, g, off, w
 
 
-def _pass(scene, sensor, integrator, W, H, spp, seed, S, grad):
-    """One pass of ``spp`` samples per pixel: per-pixel sums of L, L^rim − L, and the border term."""
+# ----------------------------------------------------------------------------------------------------
+# the pivot pair: the lens domain O of the rays through a sample's pivot that stay in its pixel, its chords
+# ----------------------------------------------------------------------------------------------------
+
+def _disk_strip(c, ya, yb):
+    """∫_ya^yb min(c, sqrt(1 − y²)) dy over the unit disk's chords, ya <= yb in [−1, 1]."""
+    def F(y):  # ∫_0^y sqrt(1 − v²) dv
+        return 0.5 * (y * dr.safe_sqrt(1.0 - y * y) + dr.safe_asin(y))
+    ys = dr.select(c > 0, dr.safe_sqrt(1.0 - c * c), 1.0)  # for |y| <= ys, sqrt(1 − y²) >= c
+    lo, hi = dr.clip(-ys, ya, yb), dr.clip(ys, ya, yb)
+    return F(yb) - F(ya) - (F(hi) - F(lo)) + c * (hi - lo)
+
+
+def _extent(lo, hi, other_lo, other_hi):
+    """The extent along one axis of O = unit disk ∩ box, the box [lo, hi] x [other_lo, other_hi]."""
+    near = dr.clip(0.0, other_lo, other_hi)
+    h = dr.safe_sqrt(1.0 - near * near)
+    return dr.maximum(lo, -h), dr.minimum(hi, h)
+
+
+def lens_domain(x0, x1, y0, y1):
+    """O = unit disk ∩ [x0, x1] x [y0, y1] (non-empty): its x- and y-extents and its area."""
+    xa, xb = _extent(x0, x1, y0, y1)
+    ya, yb = _extent(y0, y1, x0, x1)
+    return (xa, xb), (ya, yb), _disk_strip(x1, ya, yb) + _disk_strip(-x0, ya, yb)
+
+
+def _chord_ends(lo, hi, w):
+    """The two ends of O's chord along an axis (the box's range [lo, hi] on it) at coordinate ``w`` across:
+    per end, (its coordinate along, b·n, n along, n across) with n O's outward normal there."""
+    s = dr.safe_sqrt(1.0 - w * w)
+    ends = []
+    for x, on_box, sign, box_bn in ((dr.maximum(lo, -s), lo > -s, -1.0, -lo), (dr.minimum(hi, s), hi < s, 1.0, hi)):
+        ends.append((x, dr.select(on_box, box_bn, 1.0), dr.select(on_box, sign, x), dr.select(on_box, 0.0, w)))
+    return ends
+
+
+def chord_pair(x0, x1, y0, y1, across_x, xi):
+    """Two boundary points of O = unit disk ∩ box for the boundary integral ∮_∂O h(b) b·n dl ≈ Σ h(b_k) b·n / p(b_k).
+
+    A chord of O along x (``across_x``) or y, at a uniform coordinate ``xi`` across; p(b) is the density with
+    which either family's chords end at b (balance heuristic of the two, each chosen with probability 1/2):
+    p = (|n_x| / W_y + |n_y| / W_x) / 2, W the extents. Returns ([(point, b·n, 1 / p)] x 2, area of O).
+    """
+    (xa, xb), (ya, yb), area = lens_domain(x0, x1, y0, y1)
+    lo, hi = dr.select(across_x, x0, y0), dr.select(across_x, x1, y1)
+    w_along, (ca, cb) = dr.select(across_x, xb - xa, yb - ya), (dr.select(across_x, ya, xa), dr.select(across_x, yb, xb))
+    w = dr.fma(xi, cb - ca, ca)
+    out = []
+    for x, bn, n_along, n_across in _chord_ends(lo, hi, w):
+        p = 0.5 * (dr.abs(n_along) / dr.maximum(cb - ca, 1e-30) + dr.abs(n_across) / dr.maximum(w_along, 1e-30))
+        point = mi.Point2f(dr.select(across_x, x, w), dr.select(across_x, w, x))
+        out.append((point, bn, dr.rcp(p)))
+    return out, area
+
+
+def _border_pair(sensor, pix, xi, ub, across_x, grad, S):
+    """The pixel-border pair of each sample (any pixel filter): its two film positions (pixels) and the weight
+    (S u) along the pair's axis, twice (each axis has half the samples), times the gradient's sign and mass."""
+    a, g, off, w = _border_offsets(sensor, grad, xi)
+    centre = pix + 0.5
+    lo = centre + mi.Vector2f(dr.select(across_x, -a, off), dr.select(across_x, off, -a))
+    hi = centre + mi.Vector2f(dr.select(across_x, a, off), dr.select(across_x, off, a))
+    su = 2.0 * g * dr.select(across_x, S[0] * ub.x, S[1] * ub.y)
+    return lo, hi, (su if w is None else su * w)
+
+
+def _pivot_pair(pos, u, pix, st, g, across_x, xi):
+    """The chord pair of each sample about its pivot (box filter): two (film position in pixels, lens point,
+    b·n / p(b)) whose rays pass through the sample's ray's point at the pivot depth, and g / |O|.
+
+    O: the lens points b whose ray through that point stays in the pixel, at film position
+    p + (S t / g)(b − u): the unit disk ∩ the pixel box mapped about u, u + g (box − p) / (S t).
+    With the lens, the disk scales at rate 1 and the box at rate g (:func:`chord_pair`).
+    """
+    scale = g / st
+    lo, hi = -pos * scale, (1.0 - pos) * scale
+    box_lo, box_hi = u + dr.minimum(lo, hi), u + dr.maximum(lo, hi)
+    ends, area = chord_pair(box_lo.x, box_hi.x, box_lo.y, box_hi.y, across_x, xi)
+    return [(pix + pos + (b - u) / scale, b, bn * inv_p) for b, bn, inv_p in ends], g / area
+
+
+def _film_motion_pair(sensor, seed, lane, idx, spp, pix, pos, u, S, t, grad, pivot):
+    """Per sample, focus_dist's pair: two (film position in pixels, lens point, weight), the two samplers
+    that trace them, their time and wavelength sample, the lanes that take the pivot pair and there g.
+
+    The pivot pair (where ``pivot``, per pixel, is finite) takes the sample's random numbers, so its
+    L(b) − L are common-path differences; the border pair numbers of its own (drawn with the sample's,
+    they would correlate with the rim term)."""
+    border_seed = mi.sample_tea_32(seed, mi.UInt32(0x5bd1e995))[0]
+    g = mi.Float(math.inf) if pivot is None else dr.gather(mi.Float, pivot, idx)
+    use = dr.isfinite(g)
+    sc, sd = _samplers(sensor, dr.select(use, seed, border_seed), dr.width(lane), spp, 2)
+    xi, aperture_b, time_b, wav_b = _camera_numbers(sensor, (sc, sd))  # on pivot lanes: the sample's own
+    ub = sensor._disk(aperture_b)
+    first = mi.sample_tea_32(idx, border_seed)[0]
+    across_x = ((lane - idx * spp + first) & 1) == 0
+    lo, hi, su = _border_pair(sensor, pix, xi, ub, across_x, grad, S)
+    pair = [(lo, ub, -su * t), (hi, ub, su * t)]
+    if pivot is not None:
+        chord_xi = mi.PCG32(dr.width(lane), mi.UInt64(border_seed), mi.UInt64(lane)).next_float32()
+        g = dr.select(use, g, 1.0)
+        ends, g_area = _pivot_pair(pos, u, pix, mi.Vector2f(S[0] * t, S[1] * t), g, across_x, chord_xi)
+        pair = [(dr.select(use, pb, p), dr.select(use, b, ub0), dr.select(use, w * g_area, wb))
+                for (pb, b, w), (p, ub0, wb) in zip(ends, pair)]
+    return pair, (sc, sd), (time_b, wav_b), use, g
+
+
+def _pass(scene, sensor, integrator, W, H, spp, seed, S, t, grad, pivot):
+    """One pass of ``spp`` samples per pixel: per-pixel sums of L, L^rim − L and f ∂L/∂f's samples, and of
+    the latter's square (channels summed).
+
+    f ∂L/∂f: where ``pivot`` (per pixel, or None) is finite, (1 − g) 2 (L^rim − L) plus the pivot
+    pair's g (1 / |O|) Σ_k (L(b_k) − L) b_k·n / p(b_k) (:func:`_pivot_pair`); elsewhere 2 (L^rim − L)
+    plus the border pair's t (L(hi) − L(lo)) (S u). Alternate samples of a pixel take their pair
+    along x and along y, from a random first one.
+    """
     n = W * H * spp
-    idx = dr.arange(mi.UInt32, n) // spp
+    lane = dr.arange(mi.UInt32, n)
+    idx = lane // spp
     py = idx // W
     px = idx - py * W
     pix = mi.Vector2f(mi.Float(px), mi.Float(py))
@@ -155,65 +299,123 @@ def _pass(scene, sensor, integrator, W, H, spp, seed, S, grad):
     if weight is not None:
         L, L_rim = L * weight, L_rim * weight
 
-    # pixel borders: alternate samples of a pixel take a pair across x (left, right) and across y (above,
-    # below), from a random first one: each axis has probability 1/2 per sample (any spp), half of an even spp
-    border_seed = mi.sample_tea_32(seed, mi.UInt32(0x5bd1e995))[0]
-    sc, sd = _samplers(sensor, border_seed, n, spp, 2)
-    xi, aperture_b, time_b, wav_b = _camera_numbers(sensor, (sc, sd))
-    ub = sensor._disk(aperture_b)
-    first = mi.sample_tea_32(idx, border_seed)[0]
-    across_x = ((dr.arange(mi.UInt32, n) - idx * spp + first) & 1) == 0
-    a, g, off, w = _border_offsets(sensor, grad, xi)
-    centre = pix + 0.5
-    lo = centre + mi.Vector2f(dr.select(across_x, -a, off), dr.select(across_x, off, -a))
-    hi = centre + mi.Vector2f(dr.select(across_x, a, off), dr.select(across_x, off, a))
-    L_lo = _radiance(scene, sensor, integrator, sc, lo * res, ub, time_b, wav_b, spp)
-    L_hi = _radiance(scene, sensor, integrator, sd, hi * res, ub, time_b, wav_b, spp)
-    # (S u) along the pair's axis, twice: each axis has half the samples; g: the gradient's sign and mass
-    su = 2.0 * g * dr.select(across_x, S[0] * ub.x, S[1] * ub.y)
-    if w is not None:
-        su = su * w
-    border = (L_hi - L_lo) * su
+    pair, samplers, (time_b, wav_b), use, g = _film_motion_pair(sensor, seed, lane, idx, spp, pix, pos, u, S, t,
+                                                                 grad, pivot)
+    f_term = 2.0 * (L_rim - L) * dr.select(use, 1.0 - g, 1.0)
+    for sampler, (p, b, w) in zip(samplers, pair):
+        L_b = _radiance(scene, sensor, integrator, sampler, p * res, b, time_b, wav_b, spp)
+        f_term += dr.select(use, L_b - L, L_b) * w  # the border pair's weights are ±: its L's cancel
 
-    lanes = (L, L_rim - L, border)
-    dr.eval(lanes)  # one kernel: the four paths of every sample
+    f_sq = dr.sum(dr.square(f_term))
+    lanes = (L, L_rim - L, f_term)
+    dr.eval(lanes, f_sq)  # one kernel: the four paths of every sample
     out = tuple(_pixel_sum(x, spp) for x in lanes)
-    dr.eval(out)
-    return out
+    out_sq = dr.block_reduce(dr.ReduceOp.Add, f_sq, spp)
+    dr.eval(out, out_sq)
+    return out + (out_sq,)
 
 
-def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0):
+def pivot_rates(scene, sensor, max_rate=PIVOT_MAX_RATE):
+    """Per pixel, the pivot pair's box rate g = z / (z − f) (:func:`_pass`), z the depth (camera z) of the
+    pinhole ray through the pixel's centre (infinite on a miss: g = 1), or inf where |g| > ``max_rate``:
+    those pixels, near the focal plane, take the border pair. Deterministic: any rates keep the
+    estimator unbiased; they set its variance (docs/jacobian.md §3)."""
+    film = sensor.film()
+    W, H = (int(v) for v in film.crop_size())
+    i = dr.arange(mi.UInt32, W * H)
+    pix = mi.Vector2f(mi.Float(i % W), mi.Float(i // W)) + 0.5
+    wav, _ = sensor.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), mi.Float(0.5), True)
+    ray = sensor.lens_ray(pix * mi.ScalarVector2f(1.0 / W, 1.0 / H), mi.Point2f(0.0), mi.Float(sensor.shutter_open()),
+                          wav)
+    si = scene.ray_intersect(mi.Ray3f(ray))
+    M = _matrix(sensor.to_world)
+    origin, axis = mi.Point3f(*map(float, M[:3, 3])), mi.Vector3f(*map(float, M[:3, 2]))
+    z = dr.select(si.is_valid(), dr.dot(si.p - origin, axis), dr.inf)
+    f = float(_scalar(sensor.focus_dist))
+    g = dr.select(dr.isfinite(z), z / (z - f), 1.0)
+    return dr.select(dr.abs(g) <= max_rate, g, dr.inf)
+
+
+def _sums(run, spp, seed, pivot, n_pixels):
+    """``spp`` samples per pixel in passes of at most MAX_LANES lanes (one pass: the seed itself, so the image
+    is render()'s; several: seeds drawn from it): per pixel, the sums of L, L^rim − L and the f-term
+    (3, 3, pixels), and of the f-term's square."""
+    per_pass = max(1, min(spp, MAX_LANES // n_pixels))
+    passes = [per_pass] * (spp // per_pass) + ([spp % per_pass] if spp % per_pass else [])
+    sums, sq = np.zeros((3, 3, n_pixels)), np.zeros(n_pixels)
+    for k, n_spp in enumerate(passes):
+        pass_seed = int(seed) & 0xFFFFFFFF if len(passes) == 1 else int(mi.sample_tea_32(int(seed), k)[0])
+        out = run(n_spp, pass_seed, pivot)
+        sums += np.array([[np.array(c, dtype=np.float64) for c in x] for x in out[:3]])
+        sq += np.array(out[3], dtype=np.float64)
+    return sums, sq
+
+
+def _smooth(v, k=PILOT_SMOOTH):
+    """k x k box mean, edges replicated."""
+    p = np.pad(v, k // 2, mode="edge")
+    H, W = v.shape
+    return sum(p[i:i + H, j:j + W] for i in range(k) for j in range(k)) / (k * k)
+
+
+def _pilot_choice(run, pivot, spp, seed, W, H):
+    """The pivot rates ``pivot`` kept where a pilot says the pivot pair is the quieter one, inf elsewhere.
+
+    Two pilot passes of spp / PILOT_SHARE samples (seeds of their own, so the choice is independent of the
+    samples it is applied to and the estimator stays unbiased): per pixel, one f-term's variance with either
+    pair (channels summed), smoothed over PILOT_SMOOTH^2 pixels; the pivot pair where its variance is under
+    the border pair's by PILOT_MARGIN. Below 2 pilot samples, or with no pixel that could take the pivot
+    pair, the border pair everywhere (None)."""
+    n = spp // PILOT_SHARE
+    g = np.array(pivot, dtype=np.float32)
+    if n < 2 or not np.isfinite(g).any():
+        return None
+    base = int(mi.sample_tea_32(seed & 0xFFFFFFFF, 0x9E3779B9)[0])
+    var = []
+    for pass_seed, rates in ((base, pivot), (base ^ 0x5851F42D, None)):
+        sums, sq = _sums(run, n, pass_seed, rates, W * H)
+        var.append(_smooth(((sq - (sums[2] ** 2).sum(0) / n) / (n - 1)).reshape(H, W)))
+    return mi.Float(np.where((PILOT_MARGIN * var[0] < var[1]).ravel(), g, np.inf).astype(np.float32))
+
+
+def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0, pairs: str = "chosen"):
     """Image (H, W, 3) and ∂image/∂(focus_dist, defocus_angle per degree) (H, W, 3, 2), float32.
 
-    ``sensor``: the scene's dr_thinlens with the lens set and a box pixel filter;
+    ``sensor``: the scene's dr_thinlens with the lens set (a box film; its ``pixel_filter`` any);
     ``integrator``: any of Mitsuba's ray-sampling integrators (its primal only: no AD through it).
-    Costs four primal paths per sample: the sample, its rim twin and a pixel
-    border pair.
+    Costs four primal paths per sample: the sample, its rim twin and a pair for
+    focus_dist's film motion. ``pairs``: that pair, per pixel: "border" (the pixel
+    border pair), "pivot" (the pivot pair where |g| <= PIVOT_MAX_RATE, with a box
+    pixel filter) or "chosen" (default: whichever of the two a pilot finds
+    quieter there, at 2 / PILOT_SHARE of the cost; docs/jacobian.md §3).
     """
+    if pairs not in PAIRS:
+        raise ValueError(f"pairs: expected one of {', '.join(PAIRS)}, got {pairs!r}")
     pf = sensor.pixel_filter
     grad = None
     if not pf.is_identity:
         a_tab, sign_tab, mass = gradient_table(pf)
         grad = (mi.Float(a_tab.astype(np.float32)), mi.Float(sign_tab.astype(np.float32)),
                 dr.opaque(mi.Float, mass))
-    film = sensor.film()
-    W, H = (int(v) for v in film.crop_size())
+    W, H = (int(v) for v in sensor.film().crop_size())
     f, angle = _scalar(sensor.focus_dist), _scalar(sensor.defocus_angle)
     t = math.tan(angle * _DEG / 2)
     S = _pixel_scale(sensor)
-    per_pass = max(1, min(spp, MAX_LANES // (W * H)))
-    passes = [per_pass] * (spp // per_pass) + ([spp % per_pass] if spp % per_pass else [])
-    sums = np.zeros((3, 3, H * W))
+
+    def run(n_spp, pass_seed, rates):
+        return _pass(scene, sensor, integrator, W, H, n_spp, dr.opaque(mi.UInt32, pass_seed), S,
+                     dr.opaque(mi.Float, t), grad, rates)
+
     with dr.suspend_grad():
-        for k, n_spp in enumerate(passes):
-            pass_seed = int(seed) & 0xFFFFFFFF if len(passes) == 1 else int(mi.sample_tea_32(int(seed), k)[0])
-            out = _pass(scene, sensor, integrator, W, H, n_spp, dr.opaque(mi.UInt32, pass_seed), S, grad)
-            for i in range(3):
-                for c in range(3):
-                    sums[i, c] += np.array(out[i][c], dtype=np.float64)
-    mean, rim, border = (sums[i].T.reshape(H, W, 3) / spp for i in range(3))
+        pivot = None
+        if grad is None and t > 0 and pairs != "border":
+            pivot = pivot_rates(scene, sensor)
+            if pairs == "chosen":
+                pivot = _pilot_choice(run, pivot, spp, int(seed), W, H)
+        sums, _ = _sums(run, spp, seed, pivot, W * H)
+    mean, rim, f_term = (sums[i].T.reshape(H, W, 3) / spp for i in range(3))
     jac = np.zeros((H, W, 3, 2))
     if t > 0:
-        jac[..., 0] = (2.0 / f) * rim + (t / f) * border
+        jac[..., 0] = f_term / f
         jac[..., 1] = (2.0 / t) * rim * (0.5 * _DEG * (1 + t * t))
     return mean.astype(np.float32), jac.astype(np.float32)

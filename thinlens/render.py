@@ -428,7 +428,8 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     lens rim and the pixel filter's gradient, no derivative of the integrand,
     so every edge (silhouettes, shadows, texture and shading jumps) of every
     shape under any ray-sampling integrator is in it, with no AD through the
-    integrator. About four primal paths a sample. Scenes it cannot stand for (see
+    integrator. About four primal paths a sample, and a pilot's 1/8 more that picks
+    focus_dist's pair per pixel (docs/jacobian.md §3). Scenes it cannot stand for (see
     :func:`flow_applies`: a film whose own rfilter splats, a spectral variant,
     a light tracer) take ``"ad"``.
 
