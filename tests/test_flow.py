@@ -146,6 +146,43 @@ def test_either_pair_alone(pairs):
     _check(f"spheres, {pairs} pair", *_compare(sc, lens, pairs=pairs))
 
 
+def test_the_pilot_falls_back_to_the_border_pair():
+    """Below 2 pilot samples (spp < 2 PILOT_SHARE), and on a scene with no pixel that could take the pivot pair
+    (tilted_plane at (5, 4): every depth within (2f/3, 2f)), the chosen pairs are the border pair's, bit for bit;
+    an unknown ``pairs`` is refused by name."""
+    for name, lens, spp in (("spheres", (6.5, 3.0), 2 * F.PILOT_SHARE - 1), ("tilted_plane", (5.0, 4.0), 64)):
+        sc = tl.load_scene(example_path(name), width=W, height=H, spp=spp, focus_dist=lens[0], defocus_angle=lens[1])
+        sensor = C.set_lens(sc, focus_dist=lens[0], defocus_angle=lens[1])
+        if name == "tilted_plane":
+            assert not np.isfinite(np.array(F.pivot_rates(sc, sensor))).any()
+        chosen, border = (F.flow_jacobian(sc, sensor, sc.integrator(), spp, 7, pairs=p)[1] for p in ("chosen", "border"))
+        assert np.array_equal(chosen, border), name
+    with pytest.raises(ValueError, match="'edge'"):
+        F.flow_jacobian(sc, sensor, sc.integrator(), 8, 0, pairs="edge")
+
+
+def test_the_pilot_picks_the_pivot_pair_where_blur_is_large():
+    """The garden at the macro lens (0.93, 9 deg: blur of tens of px, every depth with |g| <= 2) and at the subtle
+    one (5.3, 0.55 deg: under 1 px): the pilot's share of pivot pixels at 256 spp, seeds 0-2, measured 0.82-0.85
+    and 0.016-0.025 (of 48% candidates); bounds 0.6 and 0.15."""
+    import drjit as dr
+    import math
+    shares = {}
+    for lens in ((0.93, 9.0), (5.3, 0.55)):
+        sc = tl.load_scene(S.garden(w=W, h=H, spp=SPP), focus_dist=lens[0], defocus_angle=lens[1])
+        sensor = C.set_lens(sc, focus_dist=lens[0], defocus_angle=lens[1])
+        t, scale = math.tan(math.radians(lens[1]) / 2), F._pixel_scale(sensor)
+
+        def run(n, pass_seed, rates):
+            return F._pass(sc, sensor, sc.integrator(), W, H, n, dr.opaque(mi.UInt32, pass_seed), scale,
+                           dr.opaque(mi.Float, t), None, rates)
+        for seed in range(3):
+            chosen = F._pilot_choice(run, F.pivot_rates(sc, sensor), SPP, seed, W, H)
+            shares.setdefault(lens, []).append(0.0 if chosen is None else float(np.isfinite(np.array(chosen)).mean()))
+    print(f"\npivot pixels chosen: {shares}")
+    assert min(shares[(0.93, 9.0)]) > 0.6 and max(shares[(5.3, 0.55)]) < 0.15, shares
+
+
 def test_lens_domain_and_its_chords():
     """The unit disk ∩ a box: its area against Monte Carlo and closed forms, and the chord pair's boundary
     estimator of ∮_∂O b·n dl = 2 |O| (the divergence of b is 2). Tolerances: 4 standard errors of the
