@@ -133,11 +133,12 @@ def test_pixel_filter():
     _check("spheres, blackman-harris:1.5", *_compare(sc, lens, fd_renders=_self_fd(sc, lens)))
 
 
-@pytest.mark.parametrize("pairs", ["pivot", "border"])
-def test_either_pair_alone(pairs):
-    """focus_dist's film motion through either pair alone, on the spheres example, whose pixels see
-    points in front of the focal plane (pivot rate g = z / (z - f) < 0) and beyond it (g > 1): each pair is
-    unbiased by itself (the default picks one per pixel by a pilot's variance)."""
+def test_the_pivot_pair_alone():
+    """focus_dist's film motion through the pivot pair wherever |g| <= 2, on the spheres example, whose pixels
+    see points in front of the focal plane (pivot rate g = z / (z - f) < 0) and beyond it (g > 1): unbiased by
+    itself (the default picks a pair per pixel by a pilot's variance; the border pair alone is what the
+    interior scene above takes, with no pixel at |g| <= 2)."""
+    pairs = "pivot"
     lens = (6.5, 3.0)
     sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=SPP, focus_dist=lens[0], defocus_angle=lens[1])
     g = np.array(F.pivot_rates(sc, C.set_lens(sc, focus_dist=lens[0], defocus_angle=lens[1])))
