@@ -138,13 +138,12 @@ def test_the_pivot_pair_alone():
     see points in front of the focal plane (pivot rate g = z / (z - f) < 0) and beyond it (g > 1): unbiased by
     itself (the default picks a pair per pixel by a pilot's variance; the border pair alone is what the
     interior scene above takes, with no pixel at |g| <= 2)."""
-    pairs = "pivot"
     lens = (6.5, 3.0)
     sc = tl.load_scene(example_path("spheres"), width=W, height=H, spp=SPP, focus_dist=lens[0], defocus_angle=lens[1])
     g = np.array(F.pivot_rates(sc, C.set_lens(sc, focus_dist=lens[0], defocus_angle=lens[1])))
     g = g[np.isfinite(g)]
     assert (g < 0).sum() > 50 and (g > 1).sum() > 50, ((g < 0).sum(), (g > 1).sum())
-    _check(f"spheres, {pairs} pair", *_compare(sc, lens, pairs=pairs))
+    _check("spheres, pivot pair", *_compare(sc, lens, pairs="pivot"))
 
 
 def test_the_pilot_falls_back_to_the_border_pair():
@@ -166,19 +165,12 @@ def test_the_pilot_picks_the_pivot_pair_where_blur_is_large():
     """The garden at the macro lens (0.93, 9 deg: blur of tens of px, every depth with |g| <= 2) and at the subtle
     one (5.3, 0.55 deg: under 1 px): the pilot's share of pivot pixels at 256 spp, seeds 0-2, measured 0.82-0.85
     and 0.016-0.025 (of 48% candidates); bounds 0.6 and 0.15."""
-    import drjit as dr
-    import math
     shares = {}
     for lens in ((0.93, 9.0), (5.3, 0.55)):
         sc = tl.load_scene(S.garden(w=W, h=H, spp=SPP), focus_dist=lens[0], defocus_angle=lens[1])
         sensor = C.set_lens(sc, focus_dist=lens[0], defocus_angle=lens[1])
-        t, scale = math.tan(math.radians(lens[1]) / 2), F._pixel_scale(sensor)
-
-        def run(n, pass_seed, rates):
-            return F._pass(sc, sensor, sc.integrator(), W, H, n, dr.opaque(mi.UInt32, pass_seed), scale,
-                           dr.opaque(mi.Float, t), None, rates)
         for seed in range(3):
-            chosen = F._pilot_choice(run, F.pivot_rates(sc, sensor), SPP, seed, W, H)
+            chosen = F.pair_choice(sc, sensor, sc.integrator(), SPP, seed)
             shares.setdefault(lens, []).append(0.0 if chosen is None else float(np.isfinite(np.array(chosen)).mean()))
     print(f"\npivot pixels chosen: {shares}")
     assert min(shares[(0.93, 9.0)]) > 0.6 and max(shares[(5.3, 0.55)]) < 0.15, shares

@@ -365,10 +365,10 @@ def _pilot_choice(run, pivot, spp, seed, W, H):
     samples it is applied to and the estimator stays unbiased): per pixel, one f-term's variance with either
     pair (channels summed), smoothed over PILOT_SMOOTH^2 pixels; the pivot pair where its variance is under
     the border pair's by PILOT_MARGIN. Below 2 pilot samples, or with no pixel that could take the pivot
-    pair, the border pair everywhere (None)."""
+    pair (``pivot`` None or all inf), the border pair everywhere (None)."""
     n = spp // PILOT_SHARE
-    g = np.array(pivot, dtype=np.float32)
-    if n < 2 or not np.isfinite(g).any():
+    g = None if pivot is None else np.array(pivot, dtype=np.float32)
+    if n < 2 or g is None or not np.isfinite(g).any():
         return None
     base = int(mi.sample_tea_32(seed & 0xFFFFFFFF, 0x9E3779B9)[0])
     var = []
@@ -378,19 +378,10 @@ def _pilot_choice(run, pivot, spp, seed, W, H):
     return mi.Float(np.where((PILOT_MARGIN * var[0] < var[1]).ravel(), g, np.inf).astype(np.float32))
 
 
-def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0, pairs: str = "chosen"):
-    """Image (H, W, 3) and ∂image/∂(focus_dist, defocus_angle per degree) (H, W, 3, 2), float32.
-
-    ``sensor``: the scene's dr_thinlens with the lens set (a box film; its ``pixel_filter`` any);
-    ``integrator``: any of Mitsuba's ray-sampling integrators (its primal only: no AD through it).
-    Costs four primal paths per sample: the sample, its rim twin and a pair for
-    focus_dist's film motion. ``pairs``: that pair, per pixel: "border" (the pixel
-    border pair), "pivot" (the pivot pair where |g| <= PIVOT_MAX_RATE, with a box
-    pixel filter) or "chosen" (default: whichever of the two a pilot finds
-    quieter there, at 2 / PILOT_SHARE of the cost; docs/jacobian.md §3).
-    """
-    if pairs not in PAIRS:
-        raise ValueError(f"pairs: expected one of {', '.join(PAIRS)}, got {pairs!r}")
+def _runner(scene, sensor, integrator):
+    """The pass of this sensor's lens and film, run(n_spp, seed, rates) -> :func:`_pass`'s sums, and
+    (W, H, f, t, grad): the film size, focus_dist, tan(angle / 2) and the pixel filter's gradient table
+    (None for the box)."""
     pf = sensor.pixel_filter
     grad = None
     if not pf.is_identity:
@@ -405,13 +396,40 @@ def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0, pairs: str
     def run(n_spp, pass_seed, rates):
         return _pass(scene, sensor, integrator, W, H, n_spp, dr.opaque(mi.UInt32, pass_seed), S,
                      dr.opaque(mi.Float, t), grad, rates)
+    return run, (W, H, f, t, grad)
 
+
+def _candidates(scene, sensor, t, grad):
+    """:func:`pivot_rates`, or None where no pixel can take the pivot pair (a pixel filter, or the pinhole)."""
+    return pivot_rates(scene, sensor) if grad is None and t > 0 else None
+
+
+def pair_choice(scene, sensor, integrator, spp: int, seed: int = 0):
+    """Per pixel, the pivot rate g where ``flow_jacobian(pairs="chosen")`` at ``spp`` and ``seed`` takes the
+    pivot pair and inf where it takes the border pair (a Float of W x H), or None: the border pair everywhere."""
+    run, (W, H, _, t, grad) = _runner(scene, sensor, integrator)
     with dr.suspend_grad():
-        pivot = None
-        if grad is None and t > 0 and pairs != "border":
-            pivot = pivot_rates(scene, sensor)
-            if pairs == "chosen":
-                pivot = _pilot_choice(run, pivot, spp, int(seed), W, H)
+        return _pilot_choice(run, _candidates(scene, sensor, t, grad), spp, int(seed), W, H)
+
+
+def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0, pairs: str = "chosen"):
+    """Image (H, W, 3) and ∂image/∂(focus_dist, defocus_angle per degree) (H, W, 3, 2), float32.
+
+    ``sensor``: the scene's dr_thinlens with the lens set (a box film; its ``pixel_filter`` any);
+    ``integrator``: any of Mitsuba's ray-sampling integrators (its primal only: no AD through it).
+    Costs four primal paths per sample: the sample, its rim twin and a pair for
+    focus_dist's film motion. ``pairs``: that pair, per pixel: "border" (the pixel
+    border pair), "pivot" (the pivot pair where |g| <= PIVOT_MAX_RATE, with a box
+    pixel filter) or "chosen" (default: whichever of the two a pilot finds
+    quieter there, :func:`pair_choice`, at 2 / PILOT_SHARE of the cost; docs/jacobian.md §3).
+    """
+    if pairs not in PAIRS:
+        raise ValueError(f"pairs: expected one of {', '.join(PAIRS)}, got {pairs!r}")
+    run, (W, H, f, t, grad) = _runner(scene, sensor, integrator)
+    with dr.suspend_grad():
+        pivot = None if pairs == "border" else _candidates(scene, sensor, t, grad)
+        if pairs == "chosen":
+            pivot = _pilot_choice(run, pivot, spp, int(seed), W, H)
         sums, _ = _sums(run, spp, seed, pivot, W * H)
     mean, rim, f_term = (sums[i].T.reshape(H, W, 3) / spp for i in range(3))
     jac = np.zeros((H, W, 3, 2))

@@ -231,7 +231,6 @@ def plane(w=96, h=72, spp=64):
                      "to_world": mi.ScalarTransform4f().translate([0, 0, 4]).rotate([0, 1, 0], 180).scale(3)}}
 
 
-
 def slit(w=48, h=32, spp=32):
     """Sky seen through a vertical slit between two black occluders at depths 4 and 6 (``direct``): a wider
     aperture lets in more light, which a fitted exposure absorbs (docs/fit.md §8)."""
@@ -241,6 +240,7 @@ def slit(w=48, h=32, spp=32):
             "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
             "near": {"type": "rectangle", "bsdf": _diffuse(0.0), "to_world": T().translate([-1.2, 0, 4]) @ T().scale([1.2, 2, 1])},
             "far": {"type": "rectangle", "bsdf": _diffuse(0.0), "to_world": T().translate([2.0, 0, 6]) @ T().scale([2, 3, 1])}}
+
 
 def shadow(w=128, h=96, spp=64):
     """Hard shadows are the image's only structure: an untextured ground under a point light, with a slatted

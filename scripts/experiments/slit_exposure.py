@@ -10,12 +10,9 @@ fixed: fitting the gain can only lose information on the lens, so the ratio is a
 """
 import argparse
 
-import mitsuba as mi
-import numpy as np
-
 import thinlens as tl
 from thinlens import suite
-from thinlens.camera import builtin_twin
+from thinlens.benchmarks import builtin_target
 
 
 def main(argv=None):
@@ -29,7 +26,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     scene = tl.load_scene(suite.slit(a.width, a.height, 64))
     tl.set_lens(scene, focus_dist=5.0, defocus_angle=a.angle)
-    target = np.array(mi.render(builtin_twin(scene), spp=4096, seed=4242), dtype=np.float32)
+    target = builtin_target(scene, spp=4096, seed=4242)
     kw = dict(progress=False) if a.blind else dict(init=(5.3, 1.6 * a.angle), spp=a.spp, max_spp=a.spp, progress=False)
     for seed in range(a.seeds):
         out = {}
