@@ -470,3 +470,50 @@ def test_final_stage_starts_at_the_fewest_spp_that_the_refinement_predicts_for_t
     assert first_spp(SimpleNamespace(spp=64, spp_given=False, config=FitConfig()), stages, None) == 64
     with pytest.raises(ValueError, match="spp_margin"):
         FitConfig(spp_margin=1.5)
+
+
+def test_the_target_is_taken_for_the_limit_only_when_two_rounds_in_a_row_find_it():
+    """_next_spp: a round whose stderr split puts the target's own noise above 3/4 of the variance sends the next
+    round to 4x its spp; the fit stops there, with the warning, only if the round before found the same (one
+    round's split is a difference of two estimates from one pair). Else the spp predicted for 0.9x the goal."""
+    from types import SimpleNamespace
+
+    from thinlens.fitting.config import FitConfig
+    from thinlens.fitting.stages import _next_spp
+    lens = np.array([4.0, 2.0])
+    def at(mc_share, before, spp=256, rel=0.01):  # stderrs of 1%, against a goal of 0.5%
+        var = (rel * lens) ** 2
+        stages = SimpleNamespace(blur=False, coords=SimpleNamespace(to_lens_np=lambda z: lens))
+        run = SimpleNamespace(pair_covariance=lambda full, at: (np.diag(var), None),
+                              noise_covariance=lambda full: np.diag(mc_share * var))
+        p = SimpleNamespace(config=FitConfig(precision=0.005), max_spp=4096, warnings=[])
+        return _next_spp(None, None, stages, p, run, spp, before), p.warnings
+
+    (nxt, limited), warned = at(0.1, before=False)
+    assert (nxt, limited, warned) == (1024, True, [])
+    (nxt, limited), warned = at(0.1, before=True)
+    assert (nxt, limited) == (None, True)
+    assert len(warned) == 1 and warned[0].startswith("precision: the target's own noise limits focus_dist"), warned
+    # the renders' noise: the spp predicted for 0.9 x the goal, mc spp / (goal - own), 2x or 4x
+    (nxt, limited), warned = at(0.9, before=True)  # 0.9 / (0.2025 - 0.1) = 8.8x: 4x
+    assert (nxt, limited, warned) == (1024, False, [])
+    (nxt, limited), _ = at(0.9, before=True, rel=0.006)  # 0.324 / (0.2025 - 0.036) = 1.95x: 2x
+    assert (nxt, limited) == (512, False)
+    (nxt, limited), _ = at(0.1, before=False, spp=4096)  # no room left under max_spp
+    assert (nxt, limited) == (None, True)
+
+
+def test_a_target_noisier_than_the_renders_stops_the_precision_rounds_with_a_warning():
+    """A 4-spp target from the built-in thinlens (tilted plane, 48x32): more renders cannot bring the stderrs near
+    the 0.5% goal. Over target seeds 4242 and 7 and fit seeds 0-2: two final rounds (64 and 256 spp), both finding
+    the target the limit, then the warning; stderrs 4.5-5.7% / 6.3-8.3%, each estimate within 1.2 of its stderrs."""
+    scene = tl.load_scene(example_path("tilted_plane"), width=48, height=32, spp=16)
+    target = builtin_target(scene, 3.5, 2.5, spp=4)
+    r = tl.fit(scene, target, init=(3.6, 2.4), progress=False, precision=0.005, max_spp=1024, seed=0)
+    rounds = sorted({h["stage"] for h in r.history if h["stage"].startswith("final")})
+    assert rounds == ["final", "final1"] and r.spp == 256, (rounds, r.spp)
+    assert any(w.startswith("precision: the target's own noise limits") for w in r.warnings), r.warnings
+    assert not r.precision_met and r.status == "converged"
+    assert r.defocus_angle_stderr > 0.02 * r.defocus_angle  # the target's noise, reported, not hidden
+    assert abs(r.focus_dist - 3.5) < 3 * r.focus_dist_stderr
+    assert abs(r.defocus_angle - 2.5) < 3 * r.defocus_angle_stderr

@@ -319,16 +319,19 @@ def _final(full, z, stages, p: _Problem, run, corner, spp):
     :func:`_weighting`'s). Returns (z, ok, message, the last round's spp, corner z, its level)."""
     cfg = p.config
     auto = cfg.noise_weights == "auto" and not stages.blur and stages.paired
+    limited = False  # whether the previous round found the target's own noise the limit
     for rnd in range(6):
         stage = "final" if rnd == 0 else f"final{rnd}"
         z, ok, msg = stages.refine(full, z, spp, 40 + 2 * rnd, stage, frac=0.25, each=spp, one_step=cfg.one_step,
                                    max_rel=cfg.one_step_max_rel)
         if not ok:
             return z, ok, msg, spp, math.nan, full
-        nxt = _next_spp(full, z, stages, p, run, spp, first=rnd == 0) if cfg.precision and stages.paired else None
+        before = limited
+        nxt, limited = (_next_spp(full, z, stages, p, run, spp, before) if cfg.precision and stages.paired
+                        else (None, False))
         if nxt is not None and auto and full.weight is not p.weight and _flat_pays(full, stages.coords.to_lens_np(z),
                                                                                      p, run):
-            nxt_flat = _next_spp(_flat(full, p), z, stages, p, run, spp, first=False)
+            nxt_flat, limited = _next_spp(_flat(full, p), z, stages, p, run, spp, before)
             if nxt_flat is None:  # this pair's flat estimate meets the goal (:func:`_weighting` reports it)
                 nxt = None
             else:  # the weights did not pay: the later rounds weigh every pixel alike
@@ -366,31 +369,32 @@ def _choose(full, z, stages, p: _Problem, run, spp, rnd):
         stages.method = method
 
 
-def _next_spp(full, z, stages, p: _Problem, run, spp, first):
-    """The next precision round's spp, or None: the goal met, no room left under ``max_spp``, or the target's
-    own noise the limit (with a warning).
+def _next_spp(full, z, stages, p: _Problem, run, spp, limited_before: bool):
+    """(the next precision round's spp or None, whether this round found the target's own noise the limit).
+    None: the goal met, no room left under ``max_spp``, or the target's own noise the limit in this round
+    and the one before (``limited_before``; then with a warning).
 
     The round's stderrs split into the target's part, which more renders do
     not shrink, and the renders' Monte Carlo part (:func:`monte_carlo_covariance`),
     which falls as 1/spp: the next spp is the power-of-two multiple predicted
     to meet the goal, 2x or 4x. The split is a difference of two estimates
-    from one pair; at the fit's spp (``first``) it is too noisy to stop on: on
-    Blender's image it put the target's part of the angle's stderr at 1.3%,
-    where the fit at 1024 spp ended at 0.13%. There it only sends the next
-    round to 4x, whose split decides.
+    from one pair, too noisy to stop on in one round: on Blender's image at
+    the fit's spp it put the target's part of the angle's stderr at 1.3%, where
+    the fit at 1024 spp ended at 0.13%. A round that finds the target the
+    limit sends the next to 4x; two in a row stop the fit.
     """
     cfg = p.config
     lens = np.array(stages.coords.to_lens_np(z))
     lens_only = run.pair_covariance(full, at=lens)
     noise = run.noise_covariance(full)
     if lens_only is None or noise is None:
-        return None
+        return None, False
     total = run.blur_step(full, at=lens).covariance[:2, :2] if stages.blur else lens_only[0]
     var, mc = np.diag(total), np.clip(np.diag(noise), 0, None)
     goal = (0.9 * cfg.precision * lens) ** 2
     short = var > (cfg.precision * lens) ** 2
     if not np.any(short) or not np.all(np.isfinite(var)):
-        return None
+        return None, False
     own = np.clip(np.diag(lens_only[0]) - mc, 0, None)  # the target's noise (and any misfit): not the renders'
     if stages.blur:
         # The split is the lens-only one: with the blur's column D = Laplacian(I) / 2 the difference
@@ -399,19 +403,19 @@ def _next_spp(full, z, stages, p: _Problem, run, spp, first):
         # variance is taken for the renders'.
         mc = np.clip(var - own, 0, None)
     limited = bool(np.all(mc[short] < 0.25 * var[short]))
-    if limited and not first:
+    if limited and limited_before:
         i = int(np.argmax(np.where(short, var / goal, 0)))
         if not any(w.startswith("precision: the target's own noise") for w in p.warnings):  # once, if the
             # corner test sends the stage on (:func:`_final`)
             p.warnings.append(f"precision: the target's own noise limits {PARAMS[i]} to a stderr of about "
                               f"{100 * math.sqrt(own[i]) / abs(lens[i]):.2g}%: more samples cannot reach "
                               f"{100 * cfg.precision:.2g}%")
-        return None
+        return None, True
     with np.errstate(all="ignore"):
         need = math.inf if limited else float(
             np.max(np.where(goal > own, mc * spp / np.maximum(goal - own, 1e-300), np.inf)))
     nxt = min(p.max_spp, spp * 2 ** min(2, max(1, math.ceil(math.log2(min(max(need / spp, 1.0), 2.0 ** 20))))))
-    return nxt if nxt > spp else None
+    return (nxt if nxt > spp else None), limited
 
 
 def _uncertainty(full, lens, stages, ok, p: _Problem, spp, seed, run, renderer) -> dict:
