@@ -310,6 +310,42 @@ def test_area_lit_interior_is_finite():
     assert np.all(np.isfinite(b)) and np.abs(b).sum() > 0
 
 
+_HEAD_ON_LIGHT = """<scene version="3.0.0">
+    <integrator type="direct"/>
+    <sensor type="perspective">
+        <float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="0, 1.2, -0.5" target="0, 0.7, 5" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="16"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/><rfilter type="box"/></film>
+    </sensor>
+    <shape type="rectangle">
+        <transform name="to_world"><scale x="0.5" y="0.3"/><rotate y="1" angle="180"/><translate x="0.3" y="1.4" z="3"/></transform>
+        <emitter type="area"><rgb name="radiance" value="12"/></emitter>
+    </shape>
+    <shape type="rectangle">
+        <transform name="to_world"><scale value="8"/><rotate y="1" angle="180"/><translate z="6"/></transform>
+    </shape>
+</scene>"""
+
+
+def test_an_area_light_seen_head_on_has_a_finite_jacobian_under_direct():
+    """A rectangle light turned to face the camera (an XML rotate of 180 degrees) under ``direct``: emitter
+    sampling from a camera ray's hit on the light toward the light itself picks a direction in its plane
+    (pdf ~1e19, the plane's rotation not exact) and overflows Dr.Jit's forward derivative: 84-320 NaN pixels
+    in such scenes before, and a fit that died. Such a sample's derivative is the constant emission's, 0. The
+    Jacobian is finite, and inside the light's outline (2 px in from it) the interior term is exactly 0."""
+    import mitsuba as mi
+    from scipy.ndimage import binary_erosion
+    sc = tl.load_scene(mi.load_string(_HEAD_ON_LIGHT))
+    light = binary_erosion(tl.render(sc, focus_dist=2.8, defocus_angle=0.0, spp=16).min(-1) > 11.99, iterations=2)
+    assert light.sum() >= 20
+    for seed in range(3):
+        _, jac = tl.jacobian(sc, focus_dist=2.8, defocus_angle=1.6, spp=16, seed=seed, method="ad", edges=False)
+        assert np.all(np.isfinite(jac)) and np.all(jac[light] == 0)
+    _, jac = tl.jacobian(sc, focus_dist=2.8, defocus_angle=1.6, spp=16, seed=0, method="ad")
+    assert np.all(np.isfinite(jac)) and np.abs(jac).max() > 0
+
+
 def test_smooth_mesh_has_no_crease_term(tmp_path):
     """A smooth-shaded icosphere PLY (vertex normals) under a sun: its edges are candidates only
     where they are silhouettes from the sample's lens point, so the boundary term inside its

@@ -522,6 +522,7 @@ def _ad_jacobian(scene, s, integ, spp, seed, focus_dist, defocus_angle, edges, e
                 return spec * ray_weight
 
             radiance, grads = _push_tangents(trace, (f, a), integ)  # direct: one kernel for all three
+            grads = [_finite_lanes(g) for g in grads]
 
             def pixel_mean(x):
                 return np.stack([np.array(dr.block_reduce(dr.ReduceOp.Add, x[c], n_spp), dtype=np.float32)
@@ -552,6 +553,22 @@ def _ad_jacobian(scene, s, integ, spp, seed, focus_dist, defocus_angle, edges, e
             jac = jac + _edges.boundary_jacobian(scene, s, spp=edge_spp, seed=int(seed), integrator=integ)
     _check_finite(out, jac, focus_dist, defocus_angle)
     return out, jac
+
+
+def _finite_lanes(g):
+    """A sample's tangent ``g`` (Color3f) as 0 where it is not finite, its primal being finite.
+
+    Mitsuba's emitter sampling from a camera ray's hit on an area light toward the same
+    light picks a direction in the light's plane; where that plane is not exact in
+    float (an XML ``rotate`` of 180°), the direction is not quite in it: pdf ~1e19, a
+    contribution of ~0, and a forward derivative that overflows. On a glass scene's
+    light seen head-on, 0.94% of the samples under ``direct`` (all on the light,
+    radiance exactly its own) and 2 in 786k under ``path``. Their true derivative is
+    the light's emission's: 0 for a constant radiance, which is what they count as
+    (``tests/test_edges.py::test_an_area_light_seen_head_on_has_a_finite_jacobian_under_direct``).
+    """
+    bad = ~dr.isfinite(g[0] + g[1] + g[2])
+    return dr.select(bad, 0.0, g)
 
 
 def _pixel_variance(grads, jac, n_spp, W, H):

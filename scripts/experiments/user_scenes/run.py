@@ -1,13 +1,14 @@
 """Blind fits on scenes unlike the suite's, set up as a user's would be: the films' default rfilters, other
 integrators and samplers, instances, an envmap, a spot light.
 
-    .venv/bin/python scripts/experiments/user_scenes/run.py --out DIR [--scenes corridor,shelf,knot]
+    .venv/bin/python scripts/experiments/user_scenes/run.py --out DIR [--scenes corridor,shelf,knot,glass]
 
 | scene | what |
 |---|---|
 | corridor | ``direct``, box film, point light: hard shadows of four boxes receding in depth, focus behind them |
 | shelf | ``path`` depth 5, hdrfilm's default (Gaussian) film, spot light + dim sky, rough gold sphere, cylinder, cube |
 | knot | ``volpath`` depth 4, ``multijitter``, tent film, an envmap with a sun, three instances of a torus-knot mesh |
+| glass | ``path`` depth 8, Gaussian film, a glass sphere before a textured wall, sky + sun, a visible area light |
 
 Each target is Mitsuba's built-in ``thinlens`` at 4096 spp (seed 12345) from the scene's own XML; the fit is
 ``thinlens.fit`` with its defaults (blind, ``jacobian="ad"``). Writes DIR/SCENE.xml, the knot's mesh and
@@ -27,7 +28,7 @@ import thinlens as tl
 HERE = Path(__file__).resolve().parent
 TEXTURES = HERE.parents[2] / "examples" / "textures"
 #: scene: (focus_dist, defocus_angle) of its target
-LENSES = {"corridor": (7.5, 1.5), "shelf": (4.6, 2.0), "knot": (3.1, 2.5)}
+LENSES = {"corridor": (7.5, 1.5), "shelf": (4.6, 2.0), "knot": (3.1, 2.5), "glass": (4.0, 2.2)}
 
 
 def knot_assets(out: Path):
