@@ -1,0 +1,82 @@
+"""The flow Jacobian split at the camera ray's first vertex: the emission seen there by the AD method, the rest by flow.
+
+    .venv/bin/python scripts/experiments/emission_split.py [--scenes interior,garden,spheres] [--spp 256] [--seeds 3]
+
+The image is linear in the radiance, so d I = d I_emitted + d I_rest, with I_emitted the emission
+seen directly (``path`` with max_depth 1) and I_rest the scene's own integrator with ``hide_emitters``.
+The emitted image's edges are primary visibility only, which the AD method's edge term traces;
+flow takes the rest. Per scene (64 px wide, its lens, ``thinlens.benchmarks.JACOBIAN_SCENES``;
+``direct`` and ``path`` scenes), --seeds seeds each: noise/norm (the seed-to-seed spread over the
+norm of flow's full mean; focus_dist, angle) of flow on the full image, of each part, and of their
+sum; and how far the sum's mean is from flow's (in the same norm: both means' own noise is in it).
+docs/jacobian.md §4 has the figures.
+"""
+import argparse
+import os
+import warnings
+
+os.environ.setdefault("THINLENS_SKIP_PROBE", "1")
+
+import mitsuba as mi  # noqa: E402
+import numpy as np  # noqa: E402
+
+import thinlens as tl  # noqa: E402
+from thinlens.benchmarks import JACOBIAN_SCENES, jacobian_scene  # noqa: E402
+from thinlens.integrators import _setting, integrator_name  # noqa: E402
+
+
+def rest_integrator(integ):
+    """The scene's ``direct`` or ``path`` with ``hide_emitters`` (None for another integrator)."""
+    name = integrator_name(integ)
+    if name == "PathIntegrator":
+        props = {"type": "path", "max_depth": int(_setting(integ, "max_depth", -1)),
+                 "rr_depth": int(_setting(integ, "rr_depth", 5))}
+    elif name == "DirectIntegrator":
+        props = {"type": "direct", "emitter_samples": int(_setting(integ, "emitter_samples", 1)),
+                 "bsdf_samples": int(_setting(integ, "bsdf_samples", 1))}
+    else:
+        return None
+    return mi.load_dict({**props, "hide_emitters": True})
+
+
+def spread(js, norm):
+    """Seed-to-seed spread of the (seeds, H, W, C, 2) Jacobians over ``norm`` (per parameter)."""
+    d = js - js.mean(0)
+    return np.sqrt((d ** 2).sum(axis=(1, 2, 3)).mean(0) * len(js) / (len(js) - 1)) / norm
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", default="interior,garden,spheres")
+    ap.add_argument("--spp", type=int, default=256)
+    ap.add_argument("--seeds", type=int, default=3)
+    a = ap.parse_args(argv)
+    warnings.simplefilter("ignore")
+    emitted = mi.load_dict({"type": "path", "max_depth": 1})
+    print("| scene | flow, full | flow, rest | ad, emitted | sum | sum's mean - flow's |")
+    print("|---|---|---|---|---|---|")
+    for name in a.scenes.split(","):
+        _, (f, ang), (w0, h0), _ = JACOBIAN_SCENES[name]
+        sc = jacobian_scene(name, a.spp, 64, max(8, int(round(64 * h0 / w0 / 8)) * 8))
+        rest = rest_integrator(sc.integrator())
+        if rest is None:
+            print(f"| {name} | (integrator {integrator_name(sc.integrator())}: not split) |||||")
+            continue
+
+        def runs(method, integ):
+            return np.stack([np.asarray(tl.jacobian(sc, focus_dist=f, defocus_angle=ang, spp=a.spp, seed=100 + s,
+                                                    integrator=integ, method=method)[1], np.float64)
+                             for s in range(a.seeds)])
+        full, part_rest, part_emit = runs("flow", None), runs("flow", rest), runs("ad", emitted)
+        norm = np.sqrt((full.mean(0) ** 2).sum(axis=(0, 1, 2)))
+        total = part_rest + part_emit
+        gap = np.sqrt(((total.mean(0) - full.mean(0)) ** 2).sum(axis=(0, 1, 2))) / norm
+
+        def cell(x):
+            return " · ".join(f"{v:.3f}" for v in x)
+        print(f"| {name} | {cell(spread(full, norm))} | {cell(spread(part_rest, norm))} | "
+              f"{cell(spread(part_emit, norm))} | {cell(spread(total, norm))} | {cell(gap)} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
