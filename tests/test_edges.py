@@ -316,7 +316,7 @@ _HEAD_ON_LIGHT = """<scene version="3.0.0">
         <float name="fov" value="45"/>
         <transform name="to_world"><lookat origin="0, 1.2, -0.5" target="0, 0.7, 5" up="0, 1, 0"/></transform>
         <sampler type="independent"><integer name="sample_count" value="16"/></sampler>
-        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/><rfilter type="box"/></film>
+        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/><rfilter type="%s"/></film>
     </sensor>
     <shape type="rectangle">
         <transform name="to_world"><scale x="0.5" y="0.3"/><rotate y="1" angle="180"/><translate x="0.3" y="1.4" z="3"/></transform>
@@ -328,20 +328,24 @@ _HEAD_ON_LIGHT = """<scene version="3.0.0">
 </scene>"""
 
 
-def test_an_area_light_seen_head_on_has_a_finite_jacobian_under_direct():
+@pytest.mark.parametrize("rfilter", ["box", "gaussian"])
+def test_an_area_light_seen_head_on_has_a_finite_jacobian_under_direct(rfilter):
     """A rectangle light turned to face the camera (an XML rotate of 180 degrees) under ``direct``: emitter
     sampling from a camera ray's hit on the light toward the light itself picks a direction in its plane
     (pdf ~1e19, the plane's rotation not exact) and overflows Dr.Jit's forward derivative: 84-320 NaN pixels
     in such scenes before, and a fit that died. Such a sample's derivative is the constant emission's, 0. The
-    Jacobian is finite, and inside the light's outline (2 px in from it) the interior term is exactly 0."""
+    Jacobian is finite, and inside the light's outline (2 px in from it) the interior term is exactly 0; with
+    the film's own Gaussian rfilter (Mitsuba's render splats the samples) as with a box film (the per-sample
+    path), and its image is render()'s."""
     import mitsuba as mi
     from scipy.ndimage import binary_erosion
-    sc = tl.load_scene(mi.load_string(_HEAD_ON_LIGHT))
+    sc = tl.load_scene(mi.load_string(_HEAD_ON_LIGHT % rfilter))
     light = binary_erosion(tl.render(sc, focus_dist=2.8, defocus_angle=0.0, spp=16).min(-1) > 11.99, iterations=2)
     assert light.sum() >= 20
     for seed in range(3):
-        _, jac = tl.jacobian(sc, focus_dist=2.8, defocus_angle=1.6, spp=16, seed=seed, method="ad", edges=False)
+        img, jac = tl.jacobian(sc, focus_dist=2.8, defocus_angle=1.6, spp=16, seed=seed, method="ad", edges=False)
         assert np.all(np.isfinite(jac)) and np.all(jac[light] == 0)
+        assert np.abs(img - tl.render(sc, focus_dist=2.8, defocus_angle=1.6, spp=16, seed=seed)).max() < 1e-3
     _, jac = tl.jacobian(sc, focus_dist=2.8, defocus_angle=1.6, spp=16, seed=0, method="ad")
     assert np.all(np.isfinite(jac)) and np.abs(jac).max() > 0
 

@@ -14,12 +14,23 @@ the camera ray's derivatives. Mitsuba's own split three ways:
 Where there is none, ``jacobian(method="ad")`` raises ValueError and the fit
 takes ``flow`` (:func:`thinlens.fitting.choice.candidates`).
 
+Each sample's radiance passes :func:`finite_tangent`: a sample whose derivative
+is not finite counts as 0. Mitsuba's emitter sampling from a camera ray's hit on
+an area light toward that light picks a direction in the light's plane; where the
+plane is not exact in float (an XML ``rotate`` of 180°) it is not quite in it:
+pdf ~1e19, a contribution of ~0, and a forward derivative that overflows. On a
+glass scene's light seen head-on that was 0.94% of the samples under ``direct``
+(all on the light, radiance exactly its own) and 2 in 786k under ``path``, enough
+to make the Jacobian non-finite. The true derivative there is the emission's: 0 for
+a constant radiance (docs/edges.md §7c).
+
 The fit's Jacobians only weight its estimating equation, whose residuals
 are the scene's own integrator's renders: a stand-in with the same expected
 image changes no estimate's expectation.
 """
 from __future__ import annotations
 
+import drjit as dr
 import mitsuba as mi
 
 from .camera import printed, sensor_of
@@ -69,3 +80,44 @@ def ad_trace(scene, integ):
     if isinstance(integ, mi.ad.integrators.common.ADIntegrator):
         return None
     return integ
+
+
+class _FiniteTangent(dr.CustomOp):
+    """The identity on a sample's radiance, with its derivative 0 on a lane where it is not finite."""
+
+    def eval(self, x):
+        return type(x)(x)
+
+    @staticmethod
+    def _finite(g):
+        return dr.select(dr.all(dr.isfinite(g)), g, 0.0)
+
+    def forward(self):
+        self.set_grad_out(self._finite(self.grad_in("x")))
+
+    def backward(self):
+        self.set_grad_in("x", self._finite(self.grad_out()))
+
+    def name(self):
+        return "finite_tangent"
+
+
+def finite_tangent(spec):
+    """``spec`` (a sample's radiance), its AD derivative set to 0 on lanes where it is not finite."""
+    return dr.custom(_FiniteTangent, spec)
+
+
+class FiniteTangents(mi.SamplingIntegrator):
+    """``inner`` with :func:`finite_tangent` on every sample's radiance, for Mitsuba's own ``render`` (which
+    splats into the film: the films whose rfilter is not a box)."""
+
+    def __init__(self, inner):
+        super().__init__(mi.Properties())
+        self.inner = inner
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        spec, valid, aovs = self.inner.sample(scene, sampler, ray, medium, active)
+        return finite_tangent(spec), valid, aovs
+
+    def aov_names(self):
+        return self.inner.aov_names()

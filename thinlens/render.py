@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from . import backend, camera, edges as _edges, filters, flow as _flow, lensterms
 from .camera import film_size, get_lens, is_dr_thinlens, pixel_format, sampler_seed, sensor_of, set_lens
-from .integrators import ad_trace, integrator_name
+from .integrators import FiniteTangents, ad_trace, finite_tangent, integrator_name
 from .mosaic import format_offsets
 from .sensor import DEFAULTS, _matrix, _scalar, check_defocus_angle, check_focus_dist
 
@@ -361,17 +361,19 @@ def render_windows(scene, lenses, windows, size, *, spp=None, seed=0, integrator
     return np.concatenate(out).reshape(len(lenses), len(windows), h, w, -1)
 
 
-def forward_tangents(integrator, scene, sensor, variables, *, seed, spp):
+def forward_tangents(integrator, scene, sensor, variables, *, seed, spp, finite=False):
     """Render with ``integrator`` and push a unit tangent of each AD variable forward.
 
     Returns (image, [d image / d variable, ...]) as float32 numpy arrays. The
     integrator itself is called, not ``mi.render``: mi.render wraps it in a
     custom op that only differentiates SceneParameters passed to it, while here
     the variables (e.g. a sensor's own attached parameters) must stay on the
-    AD graph. One kernel per tangent, each recomputing the primal.
+    AD graph. One kernel per tangent, each recomputing the primal. ``finite``:
+    a sample whose derivative is not finite counts as 0 (:class:`.integrators.FiniteTangents`).
     """
+    traced = FiniteTangents(integrator) if finite else integrator
     img, grads = _push_tangents(
-        lambda: integrator.render(scene, sensor, seed=int(seed), spp=int(spp or 0), develop=True, evaluate=False),
+        lambda: traced.render(scene, sensor, seed=int(seed), spp=int(spp or 0), develop=True, evaluate=False),
         variables, integrator)
     return _to_numpy(img), [_to_numpy(g) for g in grads]
 
@@ -519,10 +521,9 @@ def _ad_jacobian(scene, s, integ, spp, seed, focus_dist, defocus_angle, edges, e
                 ray, ray_weight = s.sample_ray_differential(t_shutter, mi.Float(0.0), adjusted, aperture)
                 ray.scale_differential(dr.rsqrt(float(n_spp)))
                 spec, _, _ = integ.sample(scene, sampler, ray, None, True)
-                return spec * ray_weight
+                return finite_tangent(spec) * ray_weight
 
             radiance, grads = _push_tangents(trace, (f, a), integ)  # direct: one kernel for all three
-            grads = [_finite_lanes(g) for g in grads]
 
             def pixel_mean(x):
                 return np.stack([np.array(dr.block_reduce(dr.ReduceOp.Add, x[c], n_spp), dtype=np.float32)
@@ -533,7 +534,7 @@ def _ad_jacobian(scene, s, integ, spp, seed, focus_dist, defocus_angle, edges, e
             interior_var = _pixel_variance(grads, jac, n_spp, W, H) if edges and edge_spp is None else None
             del radiance, grads, sampler  # free the per-sample arrays before the edge term
         else:
-            out, grads = forward_tangents(integ, scene, s, (f, a), seed=seed, spp=n_spp)
+            out, grads = forward_tangents(integ, scene, s, (f, a), seed=seed, spp=n_spp, finite=True)
             jac = np.stack(grads, axis=-1)
             interior_var = None
     finally:
@@ -553,22 +554,6 @@ def _ad_jacobian(scene, s, integ, spp, seed, focus_dist, defocus_angle, edges, e
             jac = jac + _edges.boundary_jacobian(scene, s, spp=edge_spp, seed=int(seed), integrator=integ)
     _check_finite(out, jac, focus_dist, defocus_angle)
     return out, jac
-
-
-def _finite_lanes(g):
-    """A sample's tangent ``g`` (Color3f) as 0 where it is not finite, its primal being finite.
-
-    Mitsuba's emitter sampling from a camera ray's hit on an area light toward the same
-    light picks a direction in the light's plane; where that plane is not exact in
-    float (an XML ``rotate`` of 180°), the direction is not quite in it: pdf ~1e19, a
-    contribution of ~0, and a forward derivative that overflows. On a glass scene's
-    light seen head-on, 0.94% of the samples under ``direct`` (all on the light,
-    radiance exactly its own) and 2 in 786k under ``path``. Their true derivative is
-    the light's emission's: 0 for a constant radiance, which is what they count as
-    (``tests/test_edges.py::test_an_area_light_seen_head_on_has_a_finite_jacobian_under_direct``).
-    """
-    bad = ~dr.isfinite(g[0] + g[1] + g[2])
-    return dr.select(bad, 0.0, g)
 
 
 def _pixel_variance(grads, jac, n_spp, W, H):
