@@ -38,13 +38,19 @@ JACOBIAN_SCENES = {
 }
 
 
+#: Side of the blocks the Jacobian's validation sums (validate_jacobian.py): a height derived from a width is a multiple.
+BLOCK = 8
+
+
 def jacobian_scene(name: str, spp: int, width: int | None = None, height: int | None = None):
-    """The :data:`JACOBIAN_SCENES` scene ``name`` at ``spp`` (and a size other than its own), its lens set."""
+    """The :data:`JACOBIAN_SCENES` scene ``name`` at ``spp`` (and a size other than its own), its lens set.
+    A ``width`` without a ``height``: the scene's aspect, the height a multiple of :data:`BLOCK`."""
     from . import suite
     from .render import load_scene
     from .scenes import EXAMPLES, example_path
     key, (f, a), (w0, h0), _ = JACOBIAN_SCENES[name]
-    w, h = width or w0, height or h0
+    w = width or w0
+    h = height or (max(BLOCK, int(round(w * h0 / w0 / BLOCK)) * BLOCK) if width else h0)
     if key in EXAMPLES:
         return load_scene(example_path(key), width=w, height=h, spp=spp, focus_dist=f, defocus_angle=a)
     d = getattr(suite, key)(w=w, h=h, spp=spp)

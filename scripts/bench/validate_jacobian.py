@@ -43,10 +43,9 @@ import numpy as np  # noqa: E402
 
 import thinlens as tl  # noqa: E402
 from thinlens import camera as C, validation as V  # noqa: E402
-from thinlens.benchmarks import JACOBIAN_SCENES, jacobian_scene  # noqa: E402
+from thinlens.benchmarks import BLOCK, JACOBIAN_SCENES, jacobian_scene  # noqa: E402
 from thinlens.edges import edge_spp  # noqa: E402
 
-BLOCK = 8
 SPPS = (256, 1024, 4096)
 PARAMS = ("focus_dist", "angle")
 SCENES = JACOBIAN_SCENES
@@ -76,10 +75,9 @@ def noise(js, ref):
 
 def reference(name, a):
     """The scene at the validation's size and its CRN central differences of the built-in thinlens, in blocks."""
-    _, (f, ang), (w0, h0), what = SCENES[name]
-    w = a.width
-    h = max(BLOCK, int(round(w * h0 / w0 / BLOCK)) * BLOCK)
-    sc = jacobian_scene(name, 64, w, h)
+    _, (f, ang), _, what = SCENES[name]
+    sc = jacobian_scene(name, 64, a.width)
+    h, w = C.film_size(sc)
     if a.pixel_filter:  # the built-in cannot render the sensor's filter: the reference differences dr_thinlens
         sc = C.with_target_filter(sc, a.pixel_filter)
     twin = sc if a.pixel_filter else C.builtin_twin(sc)

@@ -56,8 +56,8 @@ def main(argv=None):
     print("| scene | flow, full | flow, rest | ad, emitted | sum | sum's mean - flow's |")
     print("|---|---|---|---|---|---|")
     for name in a.scenes.split(","):
-        _, (f, ang), (w0, h0), _ = JACOBIAN_SCENES[name]
-        sc = jacobian_scene(name, a.spp, 64, max(8, int(round(64 * h0 / w0 / 8)) * 8))
+        _, (f, ang), _, _ = JACOBIAN_SCENES[name]
+        sc = jacobian_scene(name, a.spp, 64)
         rest = rest_integrator(sc.integrator())
         if rest is None:
             print(f"| {name} | (integrator {integrator_name(sc.integrator())}: not split) |||||")

@@ -34,9 +34,8 @@ def main(argv=None):
     warnings.simplefilter("ignore")
     print("scene      " + "  ".join(f"{p:>16s}" for p in PAIRS) + "   oracle  (focus_dist noise/norm, s/call)")
     for name in a.scenes.split(","):
-        _, (f, ang), (w0, h0), _ = JACOBIAN_SCENES[name]
-        h = max(8, int(round(64 * h0 / w0 / 8)) * 8)
-        sc = jacobian_scene(name, a.spp, 64, h)
+        _, (f, ang), _, _ = JACOBIAN_SCENES[name]
+        sc = jacobian_scene(name, a.spp, 64)
         s = set_lens(sc, focus_dist=f, defocus_angle=ang)
         runs, secs = {}, {}
         for pairs in PAIRS:

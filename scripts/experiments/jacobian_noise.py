@@ -48,10 +48,8 @@ def main(argv=None):
     warnings.simplefilter("ignore")  # the edge term's untraced-shape warning: the scenes are known
     print("scene        method param  noise/norm | top 10% of pixels: signal, variance | bottom half: signal, variance")
     for name in args.scenes.split(","):
-        _, (f, a), (w0, h0), _ = JACOBIAN_SCENES[name]
-        w = 64
-        h = max(8, int(round(w * h0 / w0 / 8)) * 8)
-        sc = jacobian_scene(name, args.spp, w, h)
+        _, (f, a), _, _ = JACOBIAN_SCENES[name]
+        sc = jacobian_scene(name, args.spp, 64)
         for method in args.methods.split(","):
             def jac(spp, seed):
                 return np.asarray(tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=seed,
