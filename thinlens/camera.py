@@ -54,6 +54,20 @@ def film_size(scene) -> tuple[int, int]:
     return int(h), int(w)
 
 
+def pinhole_depths(scene, positions, sensor=None) -> np.ndarray:
+    """Camera-axis depth of the surface the pinhole ray through each film position sees (inf: a miss).
+
+    ``positions``: (N, 2) in [0, 1]^2; ``sensor``: the scene's dr_thinlens (default :func:`sensor_of`)."""
+    s = sensor or sensor_of(scene)
+    p = np.asarray(positions, dtype=np.float32)
+    with dr.suspend_grad():
+        d = dr.normalize(mi.Vector3f(s.near_point(mi.Point2f(mi.Float(p[:, 0]), mi.Float(p[:, 1])))))
+        si = scene.ray_intersect(mi.Ray3f(s.to_world @ mi.Point3f(0.0), s.to_world @ d))
+        z = np.array(si.t * d.z, dtype=np.float64)
+        z[~np.array(si.is_valid())] = np.inf
+    return z
+
+
 def get_lens(scene) -> tuple[float, float]:
     s = sensor_of(scene)
     return _scalar(s.focus_dist), _scalar(s.defocus_angle)

@@ -48,6 +48,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .camera import pinhole_depths
 from .sensor import _matrix, _scalar
 
 #: Most sample lanes (pixels x spp) traced in one pass; more spp go in several passes of their own seeds.
@@ -320,20 +321,13 @@ def pivot_rates(scene, sensor, max_rate=PIVOT_MAX_RATE):
     pinhole ray through the pixel's centre (infinite on a miss: g = 1), or inf where |g| > ``max_rate``:
     those pixels, near the focal plane, take the border pair. Deterministic: any rates keep the
     estimator unbiased; they set its variance (docs/jacobian.md §3)."""
-    film = sensor.film()
-    W, H = (int(v) for v in film.crop_size())
-    i = dr.arange(mi.UInt32, W * H)
-    pix = mi.Vector2f(mi.Float(i % W), mi.Float(i // W)) + 0.5
-    wav, _ = sensor.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), mi.Float(0.5), True)
-    ray = sensor.lens_ray(pix * mi.ScalarVector2f(1.0 / W, 1.0 / H), mi.Point2f(0.0), mi.Float(sensor.shutter_open()),
-                          wav)
-    si = scene.ray_intersect(mi.Ray3f(ray))
-    M = _matrix(sensor.to_world)
-    origin, axis = mi.Point3f(*map(float, M[:3, 3])), mi.Vector3f(*map(float, M[:3, 2]))
-    z = dr.select(si.is_valid(), dr.dot(si.p - origin, axis), dr.inf)
+    W, H = (int(v) for v in sensor.film().crop_size())
+    y, x = np.divmod(np.arange(W * H), W)
+    z = pinhole_depths(scene, np.stack([(x + 0.5) / W, (y + 0.5) / H], axis=1), sensor)
     f = float(_scalar(sensor.focus_dist))
-    g = dr.select(dr.isfinite(z), z / (z - f), 1.0)
-    return dr.select(dr.abs(g) <= max_rate, g, dr.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.where(np.isfinite(z), z / (z - f), 1.0)
+    return mi.Float(np.where(np.abs(g) <= max_rate, g, np.inf).astype(np.float32))
 
 
 def _sums(run, spp, seed, pivot, n_pixels):

@@ -16,13 +16,9 @@ takes ``flow`` (:func:`thinlens.fitting.choice.candidates`).
 
 Each sample's radiance passes :func:`finite_tangent`: a sample whose derivative
 is not finite counts as 0. Mitsuba's emitter sampling from a camera ray's hit on
-an area light toward that light picks a direction in the light's plane; where the
-plane is not exact in float (an XML ``rotate`` of 180°) it is not quite in it:
-pdf ~1e19, a contribution of ~0, and a forward derivative that overflows. On a
-glass scene's light seen head-on that was 0.94% of the samples under ``direct``
-(all on the light, radiance exactly its own) and 2 in 786k under ``path``, enough
-to make the Jacobian non-finite. The true derivative there is the emission's: 0 for
-a constant radiance (docs/edges.md §7c).
+an area light toward that light, where the light's plane is not exact in float,
+overflows the forward derivative of a contribution of ~0; the true derivative
+there is the constant emission's, 0 (docs/edges.md §7c has the measurements).
 
 The fit's Jacobians only weight its estimating equation, whose residuals
 are the scene's own integrator's renders: a stand-in with the same expected

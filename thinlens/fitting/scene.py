@@ -3,28 +3,19 @@ from __future__ import annotations
 
 import math
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from ..bridge import Renderer
-from ..camera import camera_dict, film_size, get_lens, printed, sensor_of, with_sensor
+from ..camera import camera_dict, film_size, get_lens, pinhole_depths, printed, sensor_of, with_sensor
 
 
 def scene_depths(scene, n: int = 48) -> np.ndarray:
     """Camera-axis depths of the surfaces seen by pinhole rays through an n x n grid (misses dropped)."""
-    s = sensor_of(scene)
     u = (np.arange(n) + 0.5) / n
     x, y = np.meshgrid(u, u)
-    pos = mi.Point2f(mi.Float(x.ravel().astype(np.float32)), mi.Float(y.ravel().astype(np.float32)))
-    with dr.suspend_grad():
-        near_p = s.near_point(pos)
-        d = dr.normalize(mi.Vector3f(near_p))
-        ray = mi.Ray3f(s.to_world @ mi.Point3f(0.0), s.to_world @ d)
-        si = scene.ray_intersect(ray)
-        z = np.array(si.t * d.z)
-        valid = np.array(si.is_valid())
-    return z[valid & np.isfinite(z)]
+    z = pinhole_depths(scene, np.stack([x.ravel(), y.ravel()], axis=1))
+    return z[np.isfinite(z)]
 
 
 def choose_integrator(scene, *, spp: int = 4, size: int = 24):

@@ -32,11 +32,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import drjit as dr
-import mitsuba as mi
 import numpy as np
 
-from ..camera import film_size, sensor_of
+from ..camera import film_size, pinhole_depths
 from .level import gains
 from .run import _seeds
 from .uncertainty import pair_variance
@@ -88,16 +86,8 @@ class SearchConfig:
 
 def _cell_depths(scene, centres) -> np.ndarray:
     """Camera-axis depth of the surface a pinhole ray sees through each (x, y) pixel position (inf: a miss)."""
-    s = sensor_of(scene)
     h, w = film_size(scene)
-    c = np.asarray(centres, dtype=np.float64)
-    pos = mi.Point2f(mi.Float((c[:, 0] / w).astype(np.float32)), mi.Float((c[:, 1] / h).astype(np.float32)))
-    with dr.suspend_grad():
-        d = dr.normalize(mi.Vector3f(s.near_point(pos)))
-        si = scene.ray_intersect(mi.Ray3f(s.to_world @ mi.Point3f(0.0), s.to_world @ d))
-        z = np.array(si.t * d.z, dtype=np.float64)
-        z[~np.array(si.is_valid())] = np.inf
-    return z
+    return pinhole_depths(scene, np.asarray(centres, dtype=np.float64) / (w, h))
 
 
 def choose_windows(scene, target, weight, config: SearchConfig):
