@@ -12,7 +12,8 @@ Read the data's way through the package in this order:
 ``render``    load_scene, render, render_lenses, render_windows, jacobian
 ``imageio``   EXR/PNG I/O with metadata
 ``flow``      the lens Jacobian as a flow of the sensor's sample space (the default)
-``edges``     the occlusion-edge term of the AD lens Jacobian (``method="ad"``)
+``ad``        the AD lens Jacobian (``method="ad"``): forward tangents through the integrator
+``edges``     the occlusion-edge term of the AD lens Jacobian
 ``validation``  finite differences of Mitsuba's thinlens, for checking Jacobians
 ``bridge``    JAX functions over Dr.Jit renders (imports JAX)
 ``fitting``   fit(): recovering focus_dist and defocus_angle, a package of small modules (imports JAX)

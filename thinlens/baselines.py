@@ -43,6 +43,7 @@ import mitsuba as mi
 import numpy as np
 
 from .fitting import FitResult
+from . import ad as _ad
 from .camera import camera_dict, set_builtin_lens, with_sensor
 from .sensor import check_defocus_angle, check_focus_dist
 
@@ -357,7 +358,7 @@ def builtin_jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0):
     dr.enable_grad(fd, ar)
     p.update()
     try:
-        out, grads = _render.forward_tangents(scene.integrator(), scene, s, (fd, ar), seed=seed, spp=spp)
+        out, grads = _ad.forward_tangents(scene.integrator(), scene, s, (fd, ar), seed=seed, spp=spp)
         g_f, g_r = (g.astype(np.float64) for g in grads)
     finally:
         dr.disable_grad(fd, ar)
