@@ -49,6 +49,7 @@ import mitsuba as mi
 import numpy as np
 
 from .camera import pinhole_depths
+from .emission import first_hit_emission
 from .sensor import _matrix, _scalar
 
 #: Most sample lanes (pixels x spp) traced in one pass; more spp go in several passes of their own seeds.
@@ -133,7 +134,9 @@ def _camera_numbers(sensor, samplers):
     return first
 
 
-def _radiance(scene, sensor, integrator, sampler, position, lens_u, time, wav_sample, spp):
+def _radiance(scene, sensor, integrator, sampler, position, lens_u, time, wav_sample, spp, subtract=False):
+    """The sample's radiance, and what the derivative terms take of it: the same, or with ``subtract`` the
+    radiance less the area emission its camera ray hits first (:func:`.emission.first_hit_emission`)."""
     wav, wav_weight = sensor.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), wav_sample, True)
     ray = sensor.lens_ray(position, lens_u, time, wav)
     ray.scale_differential(dr.rsqrt(float(spp)))
@@ -142,7 +145,8 @@ def _radiance(scene, sensor, integrator, sampler, position, lens_u, time, wav_sa
                                  δL=None, δaovs=None, state_in=None, active=mi.Bool(True))[0]
     else:
         spec, _, _ = integrator.sample(scene, sampler, ray, sensor.get_medium(), True)
-    return spec * wav_weight
+    L = spec * wav_weight
+    return L, ((spec - first_hit_emission(scene, ray)) * wav_weight if subtract else L)
 
 
 def _pixel_sum(x, spp):
@@ -272,9 +276,10 @@ def _film_motion_pair(sensor, seed, lane, idx, spp, pix, pos, u, S, t, grad, piv
     return pair, (sc, sd), (time_b, wav_b), use, g
 
 
-def _pass(scene, sensor, integrator, W, H, spp, seed, S, t, grad, pivot):
+def _pass(scene, sensor, integrator, W, H, spp, seed, S, t, grad, pivot, subtract):
     """One pass of ``spp`` samples per pixel: per-pixel sums of L, L^rim − L and f ∂L/∂f's samples, and of
-    the latter's square (channels summed).
+    the latter's square (channels summed). With ``subtract`` the two derivative terms take each path's
+    radiance less the area emission its camera ray hits first (:func:`_radiance`); L is the sample's own.
 
     f ∂L/∂f: where ``pivot`` (per pixel, or None) is finite, (1 − g) 2 (L^rim − L) plus the pivot
     pair's g (1 / |O|) Σ_k (L(b_k) − L) b_k·n / p(b_k) (:func:`_pivot_pair`); elsewhere 2 (L^rim − L)
@@ -295,20 +300,20 @@ def _pass(scene, sensor, integrator, W, H, spp, seed, S, t, grad, pivot):
     u = sensor._disk(aperture)
     u_rim = u * dr.rsqrt(dr.maximum(dr.squared_norm(u), 1e-30))
     position, weight = sensor.filter_position((pix + pos) * res)
-    L = _radiance(scene, sensor, integrator, sa, position, u, time, wav, spp)
-    L_rim = _radiance(scene, sensor, integrator, sb, position, u_rim, time, wav, spp)
+    L, L_d = _radiance(scene, sensor, integrator, sa, position, u, time, wav, spp, subtract)
+    L_rim = _radiance(scene, sensor, integrator, sb, position, u_rim, time, wav, spp, subtract)[1]
     if weight is not None:
-        L, L_rim = L * weight, L_rim * weight
+        L, L_d, L_rim = L * weight, L_d * weight, L_rim * weight
 
     pair, samplers, (time_b, wav_b), use, g = _film_motion_pair(sensor, seed, lane, idx, spp, pix, pos, u, S, t,
                                                                  grad, pivot)
-    f_term = 2.0 * (L_rim - L) * dr.select(use, 1.0 - g, 1.0)
+    f_term = 2.0 * (L_rim - L_d) * dr.select(use, 1.0 - g, 1.0)
     for sampler, (p, b, w) in zip(samplers, pair):
-        L_b = _radiance(scene, sensor, integrator, sampler, p * res, b, time_b, wav_b, spp)
-        f_term += dr.select(use, L_b - L, L_b) * w  # the border pair's weights are ±: its L's cancel
+        L_b = _radiance(scene, sensor, integrator, sampler, p * res, b, time_b, wav_b, spp, subtract)[1]
+        f_term += dr.select(use, L_b - L_d, L_b) * w  # the border pair's weights are ±: its L's cancel
 
     f_sq = dr.sum(dr.square(f_term))
-    lanes = (L, L_rim - L, f_term)
+    lanes = (L, L_rim - L_d, f_term)
     dr.eval(lanes, f_sq)  # one kernel: the four paths of every sample
     out = tuple(_pixel_sum(x, spp) for x in lanes)
     out_sq = dr.block_reduce(dr.ReduceOp.Add, f_sq, spp)
@@ -372,7 +377,7 @@ def _pilot_choice(run, pivot, spp, seed, W, H):
     return mi.Float(np.where((PILOT_MARGIN * var[0] < var[1]).ravel(), g, np.inf).astype(np.float32))
 
 
-def _runner(scene, sensor, integrator):
+def _runner(scene, sensor, integrator, subtract=False):
     """The pass of this sensor's lens and film, run(n_spp, seed, rates) -> :func:`_pass`'s sums, and
     (W, H, f, t, grad): the film size, focus_dist, tan(angle / 2) and the pixel filter's gradient table
     (None for the box)."""
@@ -389,7 +394,7 @@ def _runner(scene, sensor, integrator):
 
     def run(n_spp, pass_seed, rates):
         return _pass(scene, sensor, integrator, W, H, n_spp, dr.opaque(mi.UInt32, pass_seed), S,
-                     dr.opaque(mi.Float, t), grad, rates)
+                     dr.opaque(mi.Float, t), grad, rates, subtract)
     return run, (W, H, f, t, grad)
 
 
@@ -398,15 +403,16 @@ def _candidates(scene, sensor, t, grad):
     return pivot_rates(scene, sensor) if grad is None and t > 0 else None
 
 
-def pair_choice(scene, sensor, integrator, spp: int, seed: int = 0):
+def pair_choice(scene, sensor, integrator, spp: int, seed: int = 0, subtract_emission: bool = False):
     """Per pixel, the pivot rate g where ``flow_jacobian(pairs="chosen")`` at ``spp`` and ``seed`` takes the
     pivot pair and inf where it takes the border pair (a Float of W x H), or None: the border pair everywhere."""
-    run, (W, H, _, t, grad) = _runner(scene, sensor, integrator)
+    run, (W, H, _, t, grad) = _runner(scene, sensor, integrator, subtract_emission)
     with dr.suspend_grad():
         return _pilot_choice(run, _candidates(scene, sensor, t, grad), spp, int(seed), W, H)
 
 
-def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0, pairs: str = "chosen"):
+def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0, pairs: str = "chosen",
+                  subtract_emission: bool = False):
     """Image (H, W, 3) and ∂image/∂(focus_dist, defocus_angle per degree) (H, W, 3, 2), float32.
 
     ``sensor``: the scene's dr_thinlens with the lens set (a box film; its ``pixel_filter`` any);
@@ -416,10 +422,12 @@ def flow_jacobian(scene, sensor, integrator, spp: int, seed: int = 0, pairs: str
     border pair), "pivot" (the pivot pair where |g| <= PIVOT_MAX_RATE, with a box
     pixel filter) or "chosen" (default: whichever of the two a pilot finds
     quieter there, :func:`pair_choice`, at 2 / PILOT_SHARE of the cost; docs/jacobian.md §3).
+    ``subtract_emission``: the Jacobian of the image less the area emission camera rays hit first, I_rest
+    (the image itself is the whole one; :mod:`thinlens.emission` adds the rest of the derivative).
     """
     if pairs not in PAIRS:
         raise ValueError(f"pairs: expected one of {', '.join(PAIRS)}, got {pairs!r}")
-    run, (W, H, f, t, grad) = _runner(scene, sensor, integrator)
+    run, (W, H, f, t, grad) = _runner(scene, sensor, integrator, subtract_emission)
     with dr.suspend_grad():
         pivot = None if pairs == "border" else _candidates(scene, sensor, t, grad)
         if pairs == "chosen":

@@ -17,7 +17,7 @@ import mitsuba as mi
 import numpy as np
 from tqdm import tqdm
 
-from . import ad as _ad, backend, camera, filters, flow as _flow, lensterms
+from . import ad as _ad, backend, camera, emission as _emission, filters, flow as _flow, lensterms
 from .camera import film_size, get_lens, is_dr_thinlens, pixel_format, sampler_seed, sensor_of, set_lens
 from .integrators import ad_trace, integrator_name
 from .mosaic import format_offsets
@@ -377,7 +377,7 @@ def flow_applies(scene, integrator=None) -> bool:
 
 
 def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=None, method: str = "flow",
-             edges: bool = True, edge_spp: float | None = None):
+             edges: bool = True, edge_spp: float | None = None, split_emission: bool | None = None):
     """Image and its lens Jacobian.
 
     Returns ``(image, jac)``: image (H, W, C) float32, jac (H, W, C, 2) with
@@ -391,7 +391,12 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     integrator. About four primal paths a sample, and a pilot's 1/8 more that picks
     focus_dist's pair per pixel (docs/jacobian.md §3). Scenes it cannot stand for (see
     :func:`flow_applies`: a film whose own rfilter splats, a spectral variant,
-    a light tracer) take ``"ad"``.
+    a light tracer) take ``"ad"``. ``split_emission``: the emission of area lights
+    that camera rays hit first, apart (:mod:`thinlens.emission`): flow takes the
+    rest of the image, the AD method that emission's derivative (its edge term at
+    ``edge_spp``), where a bright light's outline would be most of flow's noise;
+    None (default): where an area light is seen and the edge term traces every
+    shape; True: always (ValueError where it cannot); False: never.
 
     ``method="ad"``: Dr.Jit's forward-mode AD plus the edge term, as follows.
     Two terms. The interior term (how each ray's hit point moves, film and lens
@@ -420,7 +425,11 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     integ = integrator or scene.integrator()
     if method == "flow" and edges:
         if flow_applies(scene, integ):
-            out, jac = _flow.flow_jacobian(scene, s, integ, _check_spp(spp) or s.sampler().sample_count(), int(seed))
+            n_spp = _check_spp(spp) or s.sampler().sample_count()
+            split = _emission.split_choice(scene, s, integ, split_emission)
+            out, jac = _flow.flow_jacobian(scene, s, integ, n_spp, int(seed), subtract_emission=split)
+            if split:
+                jac = jac + _emission.seen_jacobian(scene, s, n_spp, int(seed), edge_spp)
             _check_finite(out, jac, focus_dist, defocus_angle)
             return out, jac
         warnings.warn(f"jacobian: method 'flow' cannot stand for this scene (variant {mi.variant()}, integrator "

@@ -3,6 +3,7 @@
     .venv/bin/python scripts/bench/bench_jacobian.py --out DIR                    # every scene (~15 min, 2 cores)
     .venv/bin/python scripts/bench/bench_jacobian.py --scenes meshes,spheres --no-ad
     .venv/bin/python scripts/bench/bench_jacobian.py --scenes cycles,interior --ad-pilot --no-flow
+    .venv/bin/python scripts/bench/bench_jacobian.py --scenes interior --whole --no-ad
 
 Per scene, in a fresh process (its own kernel cache), after one warm-up call
 each, interleaved rounds of: ``thinlens.render`` (primal), ``jacobian(method=
@@ -13,7 +14,10 @@ Then each method's seed-to-seed noise (pixels, over the norm of the mean, from
 the Jacobian to a given noise; printed as flow's over ad's. ``--ad-pilot``
 adds ``jacobian(method="ad", edge_spp=edges.edge_spp(spp))``, the edge term
 at its pilot's share (the fit's), and prints the chosen budget's efficiency
-over it (docs/edges.md, "Budget"). Writes DIR/bench_jacobian.csv and .md.
+over it (docs/edges.md, "Budget"). ``--whole`` adds ``jacobian(method="flow",
+split_emission=False)``: flow on the whole image where the default splits the
+seen emission of area lights off (``thinlens.emission``), and prints the
+default's efficiency over it. Writes DIR/bench_jacobian.csv and .md.
 """
 from __future__ import annotations
 
@@ -44,7 +48,7 @@ def _noise(js):
     return float(np.sqrt(js.var(0, ddof=1).sum() / (m ** 2).sum()))
 
 
-def measure(name, spp, repeat, seeds, with_ad, with_flow=True, with_pilot=False):
+def measure(name, spp, repeat, seeds, with_ad, with_flow=True, with_pilot=False, with_whole=False):
     """One scene, in this process: seconds and noise per method (a dict)."""
     import thinlens as tl
     from thinlens.edges import edge_spp
@@ -53,6 +57,9 @@ def measure(name, spp, repeat, seeds, with_ad, with_flow=True, with_pilot=False)
     fns = {"render": lambda s: tl.render(sc, spp=spp, seed=s, focus_dist=f, defocus_angle=a)}
     if with_flow:
         fns["flow"] = lambda s: tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=s, method="flow")
+    if with_whole:
+        fns["whole"] = lambda s: tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=s, method="flow",
+                                             split_emission=False)
     if with_ad:
         fns["ad"] = lambda s: tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=s, method="ad")
     if with_pilot:
@@ -82,6 +89,8 @@ def measure(name, spp, repeat, seeds, with_ad, with_flow=True, with_pilot=False)
             out[f"efficiency_{p}"] = efficiency("flow", "ad", p)
         if with_ad and with_pilot:
             out[f"budget_efficiency_{p}"] = efficiency("ad", "adpilot", p)
+        if with_flow and with_whole:
+            out[f"split_efficiency_{p}"] = efficiency("flow", "whole", p)
     return out
 
 
@@ -94,11 +103,14 @@ def main(argv=None):
     ap.add_argument("--no-ad", action="store_true", help="time the flow estimator only")
     ap.add_argument("--no-flow", action="store_true", help="leave the flow estimator out")
     ap.add_argument("--ad-pilot", action="store_true", help="also the ad Jacobian at its edge term's pilot share")
+    ap.add_argument("--whole", action="store_true",
+                    help="also flow on the whole image (split_emission=False), where the default splits it")
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: measure one scene, print JSON
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
     if a.one:
-        print("RESULT " + json.dumps(measure(a.one, a.spp, a.repeat, a.seeds, not a.no_ad, not a.no_flow, a.ad_pilot)))
+        print("RESULT " + json.dumps(measure(a.one, a.spp, a.repeat, a.seeds, not a.no_ad, not a.no_flow, a.ad_pilot,
+                                                  a.whole)))
         return
     rows = []
     for name in [s for s in a.scenes.split(",") if s]:
@@ -106,7 +118,7 @@ def main(argv=None):
             ap.error(f"--scenes: unknown scene {name!r}; expected some of {', '.join(ALL)}")
         cmd = [sys.executable, str(HERE), "--one", name, "--spp", str(a.spp), "--repeat", str(a.repeat),
                "--seeds", str(a.seeds)] + [flag for flag, on in (("--no-ad", a.no_ad), ("--no-flow", a.no_flow),
-                                                                  ("--ad-pilot", a.ad_pilot)) if on]
+                                                                  ("--ad-pilot", a.ad_pilot), ("--whole", a.whole)) if on]
         p = subprocess.run(cmd, capture_output=True, text=True)
         line = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
         if p.returncode or not line:
@@ -115,11 +127,13 @@ def main(argv=None):
         r = json.loads(line[0][7:])
         rows.append(r)
         msg = f"{name:12} {r['width']}x{r['height']} {r['spp']} spp: render {r['render_s']:.2f} s"
-        for k in ("flow", "ad", "adpilot"):
+        for k in ("flow", "whole", "ad", "adpilot"):
             if f"{k}_ratio" in r:
                 msg += f"; {k} {r[f'{k}_ratio']:.2f}x, noise/norm {r[f'{k}_noise_f']:.3f} / {r[f'{k}_noise_a']:.3f}"
         if "efficiency_f" in r:
             msg += f"; flow's efficiency over ad's {r['efficiency_f']:.1f} / {r['efficiency_a']:.1f}"
+        if "split_efficiency_f" in r:
+            msg += f"; flow's over the whole image's {r['split_efficiency_f']:.1f} / {r['split_efficiency_a']:.1f}"
         if "budget_efficiency_f" in r:
             msg += f"; ad's over its pilot budget's {r['budget_efficiency_f']:.1f} / {r['budget_efficiency_a']:.1f}"
         print(msg, flush=True)
@@ -130,8 +144,9 @@ def main(argv=None):
             wr = csv.DictWriter(fh, fieldnames=keys)
             wr.writeheader()
             wr.writerows(rows)
-        cols = [k for k in ("flow", "ad", "adpilot") if any(f"{k}_ratio" in r for r in rows)]
+        cols = [k for k in ("flow", "whole", "ad", "adpilot") if any(f"{k}_ratio" in r for r in rows)]
         eff = [(k, t) for k, t in (("efficiency", "flow's efficiency over ad's"),
+                                   ("split_efficiency", "flow's efficiency over the whole image's"),
                                    ("budget_efficiency", "ad's efficiency over its pilot budget's"))
                if any(f"{k}_f" in r for r in rows)]
         md = ["| scene | size, spp | " + " | ".join(f"{k} / render" for k in cols) + " | "

@@ -2,14 +2,18 @@
 
     .venv/bin/python scripts/experiments/emission_split.py [--scenes interior,garden,spheres] [--spp 256] [--seeds 3]
 
-The image is linear in the radiance, so d I = d I_emitted + d I_rest, with I_emitted the emission
-seen directly (``path`` with max_depth 1) and I_rest the scene's own integrator with ``hide_emitters``.
-The emitted image's edges are primary visibility only, which the AD method's edge term traces;
-flow takes the rest. Per scene (64 px wide, its lens, ``thinlens.benchmarks.JACOBIAN_SCENES``;
-``direct`` and ``path`` scenes), --seeds seeds each: noise/norm (the seed-to-seed spread over the
-norm of flow's full mean; focus_dist, angle) of flow on the full image, of each part, and of their
-sum; and how far the sum's mean is from flow's (in the same norm: both means' own noise is in it).
-docs/jacobian.md §4 has the figures.
+The image is linear in the radiance, so d I = d I_seen + d I_rest. Two splits:
+
+- area lights only: ``jacobian(split_emission=True)`` (``thinlens.emission``, the default's where a
+  uniform area light is seen), I_seen the area emission camera rays hit first;
+- every emitter, the sky too: I_seen the emission seen directly (``path`` with max_depth 1, by the
+  AD method) and I_rest the scene's integrator with ``hide_emitters`` (by flow).
+
+Per scene (64 px wide, its lens, ``thinlens.benchmarks.JACOBIAN_SCENES``; ``direct`` and ``path``
+scenes), --seeds seeds each: noise/norm (the seed-to-seed spread over the norm of flow's whole
+mean; focus_dist, angle) of flow on the whole image and of either split, and how far each split's
+mean is from flow's whole (in the same norm: both means' own noise is in it). docs/jacobian.md §5
+has the figures.
 """
 import argparse
 import os
@@ -53,7 +57,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     emitted = mi.load_dict({"type": "path", "max_depth": 1})
-    print("| scene | flow, full | flow, rest | ad, emitted | sum | sum's mean - flow's |")
+    print("| scene | flow, whole | area lights split | its mean - whole's | every emitter split | its mean - whole's |")
     print("|---|---|---|---|---|---|")
     for name in a.scenes.split(","):
         _, (f, ang), _, _ = JACOBIAN_SCENES[name]
@@ -63,19 +67,21 @@ def main(argv=None):
             print(f"| {name} | (integrator {integrator_name(sc.integrator())}: not split) |||||")
             continue
 
-        def runs(method, integ):
+        def runs(method, integ=None, split=False):
             return np.stack([np.asarray(tl.jacobian(sc, focus_dist=f, defocus_angle=ang, spp=a.spp, seed=100 + s,
-                                                    integrator=integ, method=method)[1], np.float64)
-                             for s in range(a.seeds)])
-        full, part_rest, part_emit = runs("flow", None), runs("flow", rest), runs("ad", emitted)
-        norm = np.sqrt((full.mean(0) ** 2).sum(axis=(0, 1, 2)))
-        total = part_rest + part_emit
-        gap = np.sqrt(((total.mean(0) - full.mean(0)) ** 2).sum(axis=(0, 1, 2))) / norm
+                                                    integrator=integ, method=method, split_emission=split)[1],
+                                        np.float64) for s in range(a.seeds)])
+        whole, lights = runs("flow"), runs("flow", split=True)
+        every = runs("flow", rest) + runs("ad", emitted)
+        norm = np.sqrt((whole.mean(0) ** 2).sum(axis=(0, 1, 2)))
+
+        def gap(x):
+            return np.sqrt(((x.mean(0) - whole.mean(0)) ** 2).sum(axis=(0, 1, 2))) / norm
 
         def cell(x):
             return " · ".join(f"{v:.3f}" for v in x)
-        print(f"| {name} | {cell(spread(full, norm))} | {cell(spread(part_rest, norm))} | "
-              f"{cell(spread(part_emit, norm))} | {cell(spread(total, norm))} | {cell(gap)} |", flush=True)
+        print(f"| {name} | {cell(spread(whole, norm))} | {cell(spread(lights, norm))} | {cell(gap(lights))} | "
+              f"{cell(spread(every, norm))} | {cell(gap(every))} |", flush=True)
 
 
 if __name__ == "__main__":

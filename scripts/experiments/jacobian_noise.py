@@ -2,10 +2,10 @@
 """Where the lens Jacobian's seed-to-seed noise lives: under its signal, or where the signal is ~0.
 
 For each scene of ``thinlens.benchmarks.JACOBIAN_SCENES`` (64 px wide, its lens) and
-each method, ``--seeds`` Jacobians at ``--spp`` and one reference at 16 x ``--spp`` (the
-method's own mean). Per parameter it prints the noise over the reference's norm (pixels,
-channel sums; the reference's own noise adds 1/16 of a run's variance to its square), and how
-signal (the reference squared) and variance are shared among the pixels ranked by signal:
+each method (flow on the whole image: ``split_emission=False``), ``--seeds`` Jacobians at
+``--spp`` and one reference at 16 x ``--spp`` (the method's own mean). Per parameter it
+prints the noise over the reference's norm (pixels, channel sums; the reference's own noise
+adds 1/16 of a run's variance to its square), and how signal (the reference squared) and variance are shared among the pixels ranked by signal:
 the top 10%, and the bottom half (whose signal is ~0: flat shading, sky, texture far from
 focus). Variance in the bottom half is not an edge's straddle under the derivative's
 support: it is the paths' own noise (the rim twin's or the border pair's path
@@ -53,7 +53,7 @@ def main(argv=None):
         for method in args.methods.split(","):
             def jac(spp, seed):
                 return np.asarray(tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=spp, seed=seed,
-                                              method=method)[1], np.float64).sum(axis=2)
+                                              method=method, split_emission=False)[1], np.float64).sum(axis=2)
             js = np.array([jac(args.spp, 1000 + 17 * k) for k in range(args.seeds)])
             ref = jac(16 * args.spp, 5)
             for p, pname in enumerate(("f", "angle")):

@@ -200,6 +200,20 @@ def _add_mesh(cv: _Curves, sh, w2c, lens_r) -> bool:
     return True
 
 
+def untraced_shapes(scene) -> list[str]:
+    """The shapes :func:`_scene_curves` skips (their outlines get no boundary term), named, without building
+    any curve."""
+    T, eye = mi.ShapeType, np.eye(4)
+    out = []
+    for sh in scene.shapes():
+        st = sh.shape_type()
+        ok = (st in (T.Disk, T.Rectangle, T.Mesh) or (st == T.Sphere and _add_sphere(_Curves(), sh, eye))
+              or (st == T.Cylinder and _add_cylinder(_Curves(), sh, eye)))
+        if not ok:
+            out.append(_shape_name(sh))
+    return out
+
+
 def _scene_curves(scene, w2c: np.ndarray, lens_r: float):
     """The scene's candidate discontinuity curves and the names of the shapes it could not trace.
 
