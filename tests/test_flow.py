@@ -38,7 +38,7 @@ def _stats(j_proj, fd_proj):
     return z, scale, scale_se
 
 
-def _compare(sc, lens, *, method="flow", edges=True, fd_renders=None, pairs=None, split=None):
+def _compare(sc, lens, *, method="flow", edges=True, fd_renders=None, pairs=None):
     f, a = lens
     if fd_renders is None:
         twin = C.builtin_twin(sc)
@@ -46,8 +46,8 @@ def _compare(sc, lens, *, method="flow", edges=True, fd_renders=None, pairs=None
     else:
         fd = [fd_renders(s) for s in range(SEEDS)]
     if pairs is None:
-        js = [tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=SPP, seed=100 + s, method=method, edges=edges,
-                          split_emission=split)[1] for s in range(SEEDS)]
+        js = [tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=SPP, seed=100 + s, method=method, edges=edges)[1]
+              for s in range(SEEDS)]
     else:
         sensor = C.set_lens(sc, focus_dist=f, defocus_angle=a)
         js = [F.flow_jacobian(sc, sensor, sc.integrator(), SPP, 100 + s, pairs=pairs)[1] for s in range(SEEDS)]
@@ -85,36 +85,32 @@ def test_hard_shadows():
     assert np.all(scale < -0.5), scale  # the test can tell a missing term
 
 
-@pytest.mark.slow
-def test_area_lit_path_traced_interior():
-    """A Cornell-like room, area light, path depth 6, cube and sphere (``suite.interior``): by default the
-    light's seen emission is split off (``thinlens.emission``); the whole image's flow agrees as well."""
-    lens = (2.6, 4.0)
-    sc = _suite_scene(S.interior, lens)
-    fd = _self_fd(C.builtin_twin(sc), lens)
-    fd = [fd(s) for s in range(SEEDS)]
-    for split in (None, False):
-        _check(f"interior, split_emission={split}", *_compare(sc, lens, fd_renders=fd.__getitem__, split=split))
-
-
 def _spread(js):
     """Seed-to-seed spread of (seeds, H, W, C, 2) Jacobians, per parameter (summed over pixels, unnormalised)."""
     return np.sqrt(((js - js.mean(0)) ** 2).sum(axis=(1, 2, 3)).mean(0) * len(js) / (len(js) - 1))
 
 
-def test_the_seen_emission_split_cuts_the_noise_of_a_light_in_view():
-    """Interior: with the split, the image is the whole flow's at the same seed (render()'s), and the
-    Jacobian's seed-to-seed spread a fraction of the whole's. Measured at 64x48, 256 spp, 3 seeds: 0.096 /
-    0.118 of the norm against 0.620 / 0.839 (a ratio of 0.15); the bound 0.4 leaves room for 4 seeds' spread."""
-    lens = (2.6, 4.0)
+@pytest.mark.slow
+def test_area_lit_path_traced_interior():
+    """A Cornell-like room, area light, path depth 6, cube and sphere (``suite.interior``). By default the
+    light's seen emission is split off (``thinlens.emission``): against the same differences as flow on the
+    whole image, with the same image (render()'s) and a fraction of its seed-to-seed spread. Measured at
+    64x48, 256 spp, 3 seeds: 0.096 / 0.118 of the norm against 0.620 / 0.839; at this size over 4 seeds,
+    ratios of 0.14-0.27 (five seed sets): the bound 0.4 leaves room for the seeds' spread."""
+    f, a = lens = (2.6, 4.0)
     sc = _suite_scene(S.interior, lens)
-    runs = {split: [tl.jacobian(sc, focus_dist=lens[0], defocus_angle=lens[1], spp=SPP, seed=100 + s,
-                                split_emission=split) for s in range(4)] for split in (True, False)}
-    for (img_split, _), (img_whole, _) in zip(runs[True], runs[False]):
+    fd = _self_fd(C.builtin_twin(sc), lens)
+    fd = np.array([V.block_sums(fd(s)) for s in range(SEEDS)])
+    runs = {split: [tl.jacobian(sc, focus_dist=f, defocus_angle=a, spp=SPP, seed=100 + s, split_emission=split)
+                    for s in range(SEEDS)] for split in (None, False)}
+    for split, out in runs.items():
+        assert all(np.all(np.isfinite(j)) for _, j in out)
+        _check(f"interior, split_emission={split}", *_stats(np.array([V.block_sums(j) for _, j in out]), fd))
+    for (img_split, _), (img_whole, _) in zip(runs[None], runs[False]):
         np.testing.assert_array_equal(img_split, img_whole)
-    np.testing.assert_allclose(runs[True][0][0], tl.render(sc, spp=SPP, seed=100), atol=1e-5)
-    ratio = _spread(np.array([j for _, j in runs[True]])) / _spread(np.array([j for _, j in runs[False]]))
-    print(f"\ninterior: split's spread over the whole's {ratio[0]:.3f} (focus_dist), {ratio[1]:.3f} (angle)")
+    np.testing.assert_allclose(runs[None][0][0], tl.render(sc, spp=SPP, seed=100), atol=1e-5)
+    ratio = _spread(np.array([j for _, j in runs[None]])) / _spread(np.array([j for _, j in runs[False]]))
+    print(f"interior: the split's spread over the whole's {ratio[0]:.3f} (focus_dist), {ratio[1]:.3f} (angle)")
     assert np.all(ratio < 0.4), ratio
 
 
@@ -131,6 +127,7 @@ def test_the_split_is_chosen_where_a_uniform_area_light_is_seen(example):
     assert choice(room)
     assert not choice({**room, "integrator": {"type": "path", "max_depth": 6, "hide_emitters": True}})
     assert not choice(room, pixel_filter="gaussian:0.5")
+    assert choice(room, split=True, pixel_filter="gaussian:0.5")  # the edge term warns for its filter
     checker = {**room["light"], "emitter": {"type": "area", "radiance": {"type": "checkerboard"}}}
     assert not choice({**room, "light": checker})
     assert choice({**room, "light": checker}, split=True)  # a textured light: the user's call
@@ -140,6 +137,9 @@ def test_the_split_is_chosen_where_a_uniform_area_light_is_seen(example):
     assert not choice(inst)
     with pytest.raises(ValueError, match="Instance"):
         choice(inst, split=True)
+    with pytest.raises(ValueError, match="method='ad'"):
+        tl.jacobian(tl.load_scene(room, focus_dist=lens[0], defocus_angle=lens[1]), focus_dist=lens[0],
+                    defocus_angle=lens[1], method="ad", split_emission=True)
     # no area light: a forced split subtracts nothing and adds an exact zero
     sc = example("spheres", spp=64, focus_dist=6.5, defocus_angle=3.0)
     assert not E.split_choice(sc, C.sensor_of(sc), sc.integrator(), None)

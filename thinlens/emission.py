@@ -13,8 +13,8 @@ whose samples keep the light's indirect effect only. Each part is unbiased, so
 their sum is, and the image is still the flow's, ``render()``'s for the seed.
 docs/jacobian.md §5 has the measurements.
 
-:func:`split_choice` decides per scene: the split where the pinhole image sees an
-area light, every area light's radiance is uniform and the integrator shows emitters
+:func:`split_choice` decides per scene: the split where camera rays hit an area
+light, every area light's radiance is uniform and the integrator shows emitters
 (``hide_emitters`` off, no media), and where the edge term can stand for I_seen: an
 AD variant, a box pixel filter and every shape one the edge term traces (docs/edges.md).
 """
@@ -55,12 +55,10 @@ class SeenEmission(mi.SamplingIntegrator):
         return []
 
 
-def split_blocker(scene, sensor) -> str | None:
+def split_blocker(scene) -> str | None:
     """Why the AD method cannot stand for I_seen's derivative here (None: it can)."""
     if not backend.is_ad_variant():
         return f"the AD method needs an AD variant, not {mi.variant()!r}"
-    if not sensor.pixel_filter.is_identity:
-        return f"the edge term is validated for a box pixel filter only, not {sensor.pixel_filter.spec!r}"
     untraced = untraced_shapes(scene)
     if untraced:
         return f"the edge term does not trace {', '.join(untraced)}, whose outlines I_seen's derivative needs"
@@ -90,12 +88,14 @@ def shows_seen_light(scene, sensor, integrator) -> bool:
 
 def split_choice(scene, sensor, integrator, split: bool | None) -> bool:
     """Whether :func:`thinlens.render.jacobian`'s flow method splits I_seen off: ``split`` None (auto) where
-    :func:`shows_seen_light` and no :func:`split_blocker`; True: split (ValueError where a blocker stands;
-    a textured light's derivative is then its texture's AD interior term and its outline's edge term)."""
-    if split is None:
-        return shows_seen_light(scene, sensor, integrator) and split_blocker(scene, sensor) is None
+    :func:`shows_seen_light`, the pixel filter is a box and no :func:`split_blocker` stands; True: split
+    (ValueError where a blocker stands; a textured light's derivative is then its texture's AD interior
+    term and its outline's edge term, another pixel filter's edge term is not validated: it warns)."""
+    if split is None:  # the edge term is validated against finite differences with a box pixel filter only
+        return (sensor.pixel_filter.is_identity and shows_seen_light(scene, sensor, integrator)
+                and split_blocker(scene) is None)
     if split:
-        reason = split_blocker(scene, sensor)
+        reason = split_blocker(scene)
         if reason is not None:
             raise ValueError(f"jacobian(split_emission=True): {reason}")
     return bool(split)

@@ -421,6 +421,8 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     """
     if method not in METHODS:
         raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    if split_emission and (method != "flow" or not edges):
+        raise ValueError(f"split_emission=True: the flow method's (edges on), not method={method!r}, edges={edges!r}")
     s = set_lens(scene, focus_dist=focus_dist, defocus_angle=defocus_angle)
     integ = integrator or scene.integrator()
     if method == "flow" and edges:

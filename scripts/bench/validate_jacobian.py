@@ -9,6 +9,7 @@
         --seeds 6 --edge-budget pilot                                              # its edge term at the fit's share
     .venv/bin/python scripts/bench/validate_jacobian.py --method flow,ad --scenes spheres,shapes --spps 1024 \
         --fd-seeds 4 --seeds 4 --pixel-filter gaussian:0.5                         # a pixel filter's
+    .venv/bin/python scripts/bench/validate_jacobian.py --scenes interior --split off   # flow on the whole image
 
 Per scene (64 px wide, the lens of its suite case or example):
 
@@ -47,6 +48,8 @@ from thinlens.benchmarks import BLOCK, JACOBIAN_SCENES, jacobian_scene  # noqa: 
 from thinlens.edges import edge_spp  # noqa: E402
 
 SPPS = (256, 1024, 4096)
+#: ``--split``: jacobian(split_emission=...) (thinlens.emission).
+SPLIT = {"auto": None, "on": True, "off": False}
 PARAMS = ("focus_dist", "angle")
 SCENES = JACOBIAN_SCENES
 
@@ -98,7 +101,7 @@ def run(name, method, sc, lens, fd, a):
         t0 = time.perf_counter()
         kw = {} if a.edge_budget == "chosen" else {"edge_spp": edge_spp(spp)}
         runs[spp] = [tl.jacobian(sc, focus_dist=f, defocus_angle=ang, spp=spp, seed=1000 + 17 * k, method=method,
-                                 **kw)[1]
+                                 split_emission=SPLIT[a.split], **kw)[1]
                      for k in range(a.seeds)]
         t_j[spp] = (time.perf_counter() - t0) / a.seeds
     fd_m, fd_se = mean_se(fd)
@@ -175,6 +178,9 @@ def main(argv=None):
     ap.add_argument("--pixel-filter", default=None,
                     help="the sensor's pixel_filter (a thinlens.filters spec, e.g. gaussian:0.5, what fit() renders "
                          "for Mitsuba's default film); the reference is then dr_thinlens's own differences")
+    ap.add_argument("--split", default="auto", choices=tuple(SPLIT),
+                    help="flow: split an area light's seen emission off (jacobian(split_emission=...)): where it "
+                         "applies (auto), always (on), never (off)")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
     a.spps = tuple(int(x) for x in a.spps.split(",") if x)
