@@ -101,8 +101,10 @@ def split_choice(scene, sensor, integrator, split: bool | None) -> bool:
     return bool(split)
 
 
-def seen_jacobian(scene, sensor, spp: int, seed: int, edge_spp: float | None = None) -> np.ndarray:
+def seen_jacobian(scene, sensor, spp: int, seed: int) -> np.ndarray:
     """∂I_seen/∂(focus_dist, defocus_angle per degree), (H, W, 3, 2): the AD method on :class:`SeenEmission`
-    (interior term at ``spp``, edge term at ``edge_spp``, None: its budget), from a seed of its own."""
+    (interior term at ``spp``, the edge term at :func:`thinlens.edges.budgeted_boundary_jacobian`'s budget:
+    a uniform light has no interior term, so the budget's most, 4 x spp, whose rays see one surface each),
+    from a seed of its own."""
     own = int(mi.sample_tea_32(int(seed) & 0xFFFFFFFF, 0x5EE1)[0])
-    return ad.ad_jacobian(scene, sensor, SeenEmission(), spp, own, True, edge_spp)[1]
+    return ad.ad_jacobian(scene, sensor, SeenEmission(), spp, own, True, None)[1]

@@ -394,9 +394,10 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
     a light tracer) take ``"ad"``. ``split_emission``: the emission of area lights
     that camera rays hit first, apart (:mod:`thinlens.emission`): flow takes the
     rest of the image, the AD method that emission's derivative (its edge term at
-    ``edge_spp``), where a bright light's outline would be most of flow's noise;
-    None (default): where an area light is seen and the edge term traces every
-    shape; True: always (ValueError where it cannot); False: never.
+    its own budget, whatever ``edge_spp``: its rays see one surface each), where a
+    bright light's outline would be most of flow's noise; None (default): where an
+    area light of uniform radiance is seen, the pixel filter is a box and the edge
+    term traces every shape; True: always (ValueError where it cannot); False: never.
 
     ``method="ad"``: Dr.Jit's forward-mode AD plus the edge term, as follows.
     Two terms. The interior term (how each ray's hit point moves, film and lens
@@ -431,7 +432,7 @@ def jacobian(scene, *, focus_dist, defocus_angle, spp=None, seed=0, integrator=N
             split = _emission.split_choice(scene, s, integ, split_emission)
             out, jac = _flow.flow_jacobian(scene, s, integ, n_spp, int(seed), subtract_emission=split)
             if split:
-                jac = jac + _emission.seen_jacobian(scene, s, n_spp, int(seed), edge_spp)
+                jac = jac + _emission.seen_jacobian(scene, s, n_spp, int(seed))
             _check_finite(out, jac, focus_dist, defocus_angle)
             return out, jac
         warnings.warn(f"jacobian: method 'flow' cannot stand for this scene (variant {mi.variant()}, integrator "
