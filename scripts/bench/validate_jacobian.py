@@ -10,6 +10,8 @@
     .venv/bin/python scripts/bench/validate_jacobian.py --method flow,ad --scenes spheres,shapes --spps 1024 \
         --fd-seeds 4 --seeds 4 --pixel-filter gaussian:0.5                         # a pixel filter's
     .venv/bin/python scripts/bench/validate_jacobian.py --scenes interior --split off   # flow on the whole image
+    .venv/bin/python scripts/bench/validate_jacobian.py --scenes "" --split on \
+        --xml scripts/experiments/user_scenes/glass.xml:4.0,2.2 --spps 1024 --fd-seeds 8 --seeds 4  # a scene file
 
 Per scene (64 px wide, the lens of its suite case or example):
 
@@ -76,14 +78,29 @@ def noise(js, ref):
     return out
 
 
+def scene_file(path, lens, width):
+    """A scene file at ``width`` (its aspect, the height a multiple of BLOCK) and ``lens``, a Mitsuba rfilter
+    rendered in the sensor on a box film (``camera.with_box_film``, as fit() does)."""
+    w0, h0 = C.film_size(tl.load_scene(str(path)))[::-1]
+    h = max(BLOCK, int(round(width * h0 / w0 / BLOCK)) * BLOCK)
+    return C.with_box_film(tl.load_scene(str(path), width=width, height=h, spp=64, focus_dist=lens[0],
+                                         defocus_angle=lens[1]))
+
+
 def reference(name, a):
-    """The scene at the validation's size and its CRN central differences of the built-in thinlens, in blocks."""
-    _, (f, ang), _, what = SCENES[name]
-    sc = jacobian_scene(name, 64, a.width)
+    """The scene at the validation's size and its CRN central differences of the built-in thinlens (of
+    dr_thinlens' own render where the sensor has a pixel filter), in blocks."""
+    if name in a.files:
+        path, (f, ang) = a.files[name]
+        sc, what = scene_file(path, (f, ang), a.width), f"scene file {path}"
+    else:
+        _, (f, ang), _, what = SCENES[name]
+        sc = jacobian_scene(name, 64, a.width)
     h, w = C.film_size(sc)
-    if a.pixel_filter:  # the built-in cannot render the sensor's filter: the reference differences dr_thinlens
+    if a.pixel_filter:
         sc = C.with_target_filter(sc, a.pixel_filter)
-    twin = sc if a.pixel_filter else C.builtin_twin(sc)
+    # the built-in cannot render the sensor's filter: the reference differences dr_thinlens
+    twin = sc if not C.sensor_of(sc).pixel_filter.is_identity else C.builtin_twin(sc)
     steps = (0.02 * f, 0.04 * ang)
     t0 = time.perf_counter()
     fd = [blocks(V.fd_jacobian(twin, f, ang, spp=a.fd_spp, seed=s, steps=steps)) for s in range(a.fd_seeds)]
@@ -181,16 +198,27 @@ def main(argv=None):
     ap.add_argument("--split", default="auto", choices=tuple(SPLIT),
                     help="flow: split an area light's seen emission off (jacobian(split_emission=...)): where it "
                          "applies (auto), always (on), never (off)")
+    ap.add_argument("--xml", action="append", default=[], metavar="FILE:F,A",
+                    help="also a scene file at the lens (focus_dist F, defocus_angle A), e.g. "
+                         "scripts/experiments/user_scenes/glass.xml:4.0,2.2 (repeatable); named by its stem")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
+    a.files = {}
+    for spec in a.xml:
+        path, _, lens = spec.rpartition(":")
+        try:
+            f, ang = (float(x) for x in lens.split(","))
+        except ValueError:
+            ap.error(f"--xml: expected FILE:F,A, got {spec!r}")
+        a.files[Path(path).stem] = (path, (f, ang))
     a.spps = tuple(int(x) for x in a.spps.split(",") if x)
     a.method = [m for m in a.method.split(",") if m]
     for m in a.method:
         if m not in ("flow", "ad"):
             ap.error(f"--method: expected flow, ad or flow,ad, got {m!r}")
-    names = [s for s in a.scenes.split(",") if s]
+    names = [s for s in a.scenes.split(",") if s] + list(a.files)
     for s in names:
-        if s not in SCENES:
+        if s not in SCENES and s not in a.files:
             ap.error(f"--scenes: unknown scene {s!r}")
     rows = []
     for s in names:
