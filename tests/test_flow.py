@@ -85,11 +85,6 @@ def test_hard_shadows():
     assert np.all(scale < -0.5), scale  # the test can tell a missing term
 
 
-def _spread(js):
-    """Seed-to-seed spread of (seeds, H, W, C, 2) Jacobians, per parameter (summed over pixels, unnormalised)."""
-    return np.sqrt(((js - js.mean(0)) ** 2).sum(axis=(1, 2, 3)).mean(0) * len(js) / (len(js) - 1))
-
-
 @pytest.mark.slow
 def test_area_lit_path_traced_interior():
     """A Cornell-like room, area light, path depth 6, cube and sphere (``suite.interior``). By default the
@@ -109,7 +104,7 @@ def test_area_lit_path_traced_interior():
     for (img_split, _), (img_whole, _) in zip(runs[None], runs[False]):
         np.testing.assert_array_equal(img_split, img_whole)
     np.testing.assert_allclose(runs[None][0][0], tl.render(sc, spp=SPP, seed=100), atol=1e-5)
-    ratio = _spread(np.array([j for _, j in runs[None]])) / _spread(np.array([j for _, j in runs[False]]))
+    ratio = V.seed_spread([j for _, j in runs[None]]) / V.seed_spread([j for _, j in runs[False]])
     print(f"interior: the split's spread over the whole's {ratio[0]:.3f} (focus_dist), {ratio[1]:.3f} (angle)")
     assert np.all(ratio < 0.4), ratio
 

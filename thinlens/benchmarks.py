@@ -42,15 +42,20 @@ JACOBIAN_SCENES = {
 BLOCK = 8
 
 
+def block_height(width: int, w0: int, h0: int) -> int:
+    """The height at ``width`` of a w0 x h0 film's aspect, a multiple of :data:`BLOCK` (at least one block)."""
+    return max(BLOCK, int(round(width * h0 / w0 / BLOCK)) * BLOCK)
+
+
 def jacobian_scene(name: str, spp: int, width: int | None = None, height: int | None = None):
     """The :data:`JACOBIAN_SCENES` scene ``name`` at ``spp`` (and a size other than its own), its lens set.
-    A ``width`` without a ``height``: the scene's aspect, the height a multiple of :data:`BLOCK`."""
+    A ``width`` without a ``height``: the scene's aspect (:func:`block_height`)."""
     from . import suite
     from .render import load_scene
     from .scenes import EXAMPLES, example_path
     key, (f, a), (w0, h0), _ = JACOBIAN_SCENES[name]
     w = width or w0
-    h = height or (max(BLOCK, int(round(w * h0 / w0 / BLOCK)) * BLOCK) if width else h0)
+    h = height or (block_height(w, w0, h0) if width else h0)
     if key in EXAMPLES:
         return load_scene(example_path(key), width=w, height=h, spp=spp, focus_dist=f, defocus_angle=a)
     d = getattr(suite, key)(w=w, h=h, spp=spp)

@@ -77,3 +77,10 @@ def scale_error(j, fd, fd_se, se):
     ff = np.where(ff > 0, ff, np.nan)  # the reference is all noise: no scale to estimate
     scale = (((j - fd) * fd).sum(0) + noise) / ff
     return scale, np.sqrt((se ** 2 * fd ** 2).sum(0)) / ff
+
+
+def seed_spread(js) -> np.ndarray:
+    """The seed-to-seed spread of Jacobians (seeds, H, W, C, 2), per parameter: the root of the per-element
+    variances (unbiased, over the seeds) summed over pixels and channels."""
+    js = np.asarray(js, np.float64)
+    return np.sqrt(js.var(axis=0, ddof=1).sum(axis=(0, 1, 2)))

@@ -46,7 +46,7 @@ import numpy as np  # noqa: E402
 
 import thinlens as tl  # noqa: E402
 from thinlens import camera as C, validation as V  # noqa: E402
-from thinlens.benchmarks import BLOCK, JACOBIAN_SCENES, jacobian_scene  # noqa: E402
+from thinlens.benchmarks import BLOCK, JACOBIAN_SCENES, block_height, jacobian_scene  # noqa: E402
 from thinlens.edges import edge_spp  # noqa: E402
 
 SPPS = (256, 1024, 4096)
@@ -81,10 +81,9 @@ def noise(js, ref):
 def scene_file(path, lens, width):
     """A scene file at ``width`` (its aspect, the height a multiple of BLOCK) and ``lens``, a Mitsuba rfilter
     rendered in the sensor on a box film (``camera.with_box_film``, as fit() does)."""
-    w0, h0 = C.film_size(tl.load_scene(str(path)))[::-1]
-    h = max(BLOCK, int(round(width * h0 / w0 / BLOCK)) * BLOCK)
-    return C.with_box_film(tl.load_scene(str(path), width=width, height=h, spp=64, focus_dist=lens[0],
-                                         defocus_angle=lens[1]))
+    h0, w0 = C.film_size(tl.load_scene(str(path)))
+    return C.with_box_film(tl.load_scene(str(path), width=width, height=block_height(width, w0, h0), spp=64,
+                                         focus_dist=lens[0], defocus_angle=lens[1]))
 
 
 def reference(name, a):

@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 import thinlens as tl  # noqa: E402
 from thinlens.benchmarks import JACOBIAN_SCENES, jacobian_scene  # noqa: E402
 from thinlens.integrators import _setting, integrator_name  # noqa: E402
+from thinlens.validation import seed_spread  # noqa: E402
 
 
 def rest_integrator(integ):
@@ -41,12 +42,6 @@ def rest_integrator(integ):
     else:
         return None
     return mi.load_dict({**props, "hide_emitters": True})
-
-
-def spread(js, norm):
-    """Seed-to-seed spread of the (seeds, H, W, C, 2) Jacobians over ``norm`` (per parameter)."""
-    d = js - js.mean(0)
-    return np.sqrt((d ** 2).sum(axis=(1, 2, 3)).mean(0) * len(js) / (len(js) - 1)) / norm
 
 
 def main(argv=None):
@@ -80,8 +75,8 @@ def main(argv=None):
 
         def cell(x):
             return " · ".join(f"{v:.3f}" for v in x)
-        print(f"| {name} | {cell(spread(whole, norm))} | {cell(spread(lights, norm))} | {cell(gap(lights))} | "
-              f"{cell(spread(every, norm))} | {cell(gap(every))} |", flush=True)
+        print(f"| {name} | {cell(seed_spread(whole) / norm)} | {cell(seed_spread(lights) / norm)} | "
+              f"{cell(gap(lights))} | {cell(seed_spread(every) / norm)} | {cell(gap(every))} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ import thinlens as tl  # noqa: E402
 from thinlens import camera as C, flow as F  # noqa: E402
 from thinlens.benchmarks import JACOBIAN_SCENES, jacobian_scene  # noqa: E402
 from thinlens.emission import first_hit_emission  # noqa: E402
+from thinlens.validation import seed_spread  # noqa: E402
 
 
 class ShapeControl(mi.SamplingIntegrator):
@@ -126,11 +127,6 @@ def antithetic_pass(scene, sensor, integrator, W, H, spp, seed, S, t, grad, pivo
     return out + (out_sq,)
 
 
-def spread(js, norm):
-    d = js - js.mean(0)
-    return np.sqrt((d ** 2).sum(axis=(1, 2, 3)).mean(0) * len(js) / (len(js) - 1)) / norm
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", default="spheres,garden,subtle,shapes")
@@ -166,8 +162,9 @@ def main(argv=None):
 
         def gap(x):
             return cell(np.sqrt(((x.mean(0) - plain.mean(0)) ** 2).sum(axis=(0, 1, 2))) / norm)
-        print(f"| {name} | {cell(spread(plain, norm), t_plain)} | {cell(spread(rest + ctl, norm), t_rest + t_ctl)} | "
-              f"{gap(rest + ctl)} | {cell(spread(anti, norm), t_anti)} | {gap(anti)} |", flush=True)
+        print(f"| {name} | {cell(seed_spread(plain) / norm, t_plain)} | "
+              f"{cell(seed_spread(rest + ctl) / norm, t_rest + t_ctl)} | {gap(rest + ctl)} | "
+              f"{cell(seed_spread(anti) / norm, t_anti)} | {gap(anti)} |", flush=True)
 
 
 if __name__ == "__main__":
